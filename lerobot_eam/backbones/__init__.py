@@ -1,0 +1,45 @@
+"""EAM backbones: plain and group-equivariant (C_n / D_n) shallow UNets, in plain torch.
+
+Use :func:`make_backbone` (``"unet"``, ``"C4"``, ``"C8"``, ``"D4"``, ...); see
+:mod:`lerobot_eam.backbones.unet` for the topology and widths, :mod:`.layers` for the G-CNN layers
+and their exactness, :mod:`.groups` for the group conventions.
+"""
+
+from .groups import Group, from_name
+from .layers import (
+    ChannelBlockPool,
+    EquivariantModule,
+    FieldMaxPool2d,
+    FieldReLU,
+    FieldUpsample,
+    GroupBatchNorm,
+    GroupConv,
+    GroupPool,
+    LiftingConv,
+    export_module,
+    group_filter_basis,
+    steerable_basis,
+)
+from .unet import EAMBackbone, count_parameters, default_base_width, describe_backbone, make_backbone
+
+__all__ = [
+    "ChannelBlockPool",
+    "EAMBackbone",
+    "EquivariantModule",
+    "FieldMaxPool2d",
+    "FieldReLU",
+    "FieldUpsample",
+    "Group",
+    "GroupBatchNorm",
+    "GroupConv",
+    "GroupPool",
+    "LiftingConv",
+    "count_parameters",
+    "default_base_width",
+    "describe_backbone",
+    "export_module",
+    "from_name",
+    "group_filter_basis",
+    "make_backbone",
+    "steerable_basis",
+]

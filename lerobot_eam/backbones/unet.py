@@ -1,0 +1,240 @@
+"""Fully convolutional backbones: image (B, C, H, W) -> action-map logits (B, 1, H, W).
+
+One topology (the thesis' shallow UNet, Fig. 7.5) in two flavours:
+
+* ``"unet"``: plain CNN. Per level a block conv-BN-ReLU-conv-BN-ReLU; 2x2 max pool down;
+  bilinear x2 up, concatenation with the skip of the same level, block; a final 1x1 conv to one
+  channel. Widths double per level: ``base_width * 2**l`` channels at level ``l`` and
+  ``base_width * 2**depth`` in the bottleneck.
+* a group name (``"C4"``, ``"C8"``, ``"D4"``, ``"D2"``, ``"C2"``, ...): the same topology with a
+  :class:`~lerobot_eam.backbones.layers.LiftingConv` as the first conv, group convs on regular fields
+  everywhere else, group BN, and at the end a :class:`~lerobot_eam.backbones.layers.GroupPool`
+  (max over the group axis) followed by a 1x1 conv on the invariant scalars. The output is a scalar
+  map, so ``f(g . x) = g . f(x)`` with ``g`` acting on images only.
+
+Widths: for a G-CNN ``base_width`` counts *regular fields*; a field is |G| channels, so level ``l``
+has ``base_width * 2**l * |G|`` channels. Defaults give every backbone 16 channels at the first
+level (plain 16; C2 8 fields; C4 and D2 4; C8 and D4 2; D8 and C16 1), i.e. equal activation sizes
+and compute per layer, while a G-CNN has about |G| times fewer parameters (weight sharing).
+
+Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot_eam.maps`).
+Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors hold on any
+size. H and W must be divisible by ``2**depth``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+from torch import nn
+
+from .groups import Group, from_name
+from .layers import (
+    FieldMaxPool2d,
+    FieldReLU,
+    FieldUpsample,
+    FilterBasis,
+    GroupBatchNorm,
+    GroupConv,
+    GroupPool,
+    LiftingConv,
+    export_module,
+)
+
+PLAIN_NAMES = ("unet",)
+FIRST_LEVEL_CHANNELS = 16
+
+
+def default_base_width(name: str) -> int:
+    """Width giving 16 channels at the first level: 16 for ``"unet"``, ``max(1, 16 // |G|)`` fields otherwise."""
+    group = _parse_name(name)
+    return FIRST_LEVEL_CHANNELS if group is None else max(1, FIRST_LEVEL_CHANNELS // group.order)
+
+
+def _parse_name(name: str) -> Group | None:
+    if not isinstance(name, str):
+        raise ValueError(f"backbone name must be a string, got {name!r}")
+    if name.strip().lower() in PLAIN_NAMES:
+        return None
+    try:
+        return from_name(name)
+    except ValueError as e:
+        raise ValueError(f"unknown backbone {name!r}: expected 'unet' or a group name such as 'C4', 'C8', 'D4' ({e})") from None
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable scalars in ``module``."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+class EAMBackbone(nn.Module):
+    """Shallow UNet, plain or group-equivariant (see the module docstring).
+
+    Args:
+        name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
+        in_channels: image channels (3 for RGB).
+        base_width: plain: channels of the first level; G-CNN: regular fields of the first level
+            (``base_width * |G|`` channels). ``None`` -> :func:`default_base_width` (16 channels).
+        depth: number of 2x2 down-sampling levels (the bottleneck works at ``H / 2**depth``).
+        kernel_size: odd conv size (3 or 5), 'same' zero padding.
+        group_pool: ``"max"`` or ``"mean"`` over the group axis before the 1x1 head (G-CNN only).
+        upsample: ``"bilinear"`` (``align_corners=False``) or ``"nearest"``.
+        basis: filter parametrisation of the group convs (``"auto"``: free k x k taps when every
+            rotation is a multiple of 90 degrees, the steerable ring basis otherwise, e.g. C8).
+
+    Input (B, in_channels, H, W) float; output (B, 1, H, W) logits.
+    """
+
+    def __init__(
+        self,
+        name: str = "unet",
+        in_channels: int = 3,
+        base_width: int | None = None,
+        depth: int = 3,
+        kernel_size: int = 3,
+        group_pool: Literal["max", "mean"] = "max",
+        upsample: Literal["bilinear", "nearest"] = "bilinear",
+        basis: FilterBasis = "auto",
+    ) -> None:
+        super().__init__()
+        group = _parse_name(name)
+        if base_width is None:
+            base_width = default_base_width(name)
+        if not isinstance(in_channels, int) or in_channels < 1:
+            raise ValueError(f"in_channels must be a positive int, got {in_channels!r}")
+        if not isinstance(base_width, int) or base_width < 1:
+            raise ValueError(f"base_width must be a positive int, got {base_width!r}")
+        if not isinstance(depth, int) or not 1 <= depth <= 6:
+            raise ValueError(f"depth must be an int in [1, 6], got {depth!r}")
+        if not isinstance(kernel_size, int) or kernel_size < 1 or kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size must be odd (3, 5, ...), got {kernel_size!r}")
+        self.name = group.name if group is not None else "unet"
+        self.group = group
+        self.in_channels = in_channels
+        self.base_width = base_width
+        self.depth = depth
+        self.kernel_size = kernel_size
+        self.exported = False
+        widths = [base_width * 2**level for level in range(depth + 1)]
+        self.widths = widths
+        k = kernel_size
+
+        def block(cin: int, cout: int, first: bool = False) -> nn.Sequential:
+            if group is None:
+                return nn.Sequential(
+                    nn.Conv2d(cin, cout, k, padding=k // 2, bias=False),
+                    nn.BatchNorm2d(cout),
+                    nn.ReLU(),
+                    nn.Conv2d(cout, cout, k, padding=k // 2, bias=False),
+                    nn.BatchNorm2d(cout),
+                    nn.ReLU(),
+                )
+            conv1 = LiftingConv if first else GroupConv
+            return nn.Sequential(
+                conv1(cin, cout, group, k, bias=False, basis=basis),
+                GroupBatchNorm(cout, group),
+                FieldReLU(),
+                GroupConv(cout, cout, group, k, bias=False, basis=basis),
+                GroupBatchNorm(cout, group),
+                FieldReLU(),
+            )
+
+        self.encoders = nn.ModuleList(
+            [block(in_channels, widths[0], first=True)] + [block(widths[lv - 1], widths[lv]) for lv in range(1, depth)]
+        )
+        self.bottleneck = block(widths[depth - 1], widths[depth])
+        # Deepest first, consuming the skip of the same level.
+        self.decoders = nn.ModuleList([block(widths[lv + 1] + widths[lv], widths[lv]) for lv in reversed(range(depth))])
+        self.pool = FieldMaxPool2d()
+        self.up = FieldUpsample(upsample)
+        head = nn.Conv2d(widths[0], 1, kernel_size=1)
+        self.head = head if group is None else nn.Sequential(GroupPool(group, group_pool), head)
+
+    # -- info -------------------------------------------------------------------------------
+    @property
+    def group_order(self) -> int:
+        return 1 if self.group is None else self.group.order
+
+    @property
+    def channels(self) -> list[int]:
+        """Channels per level, first level to bottleneck (fields * |G| for a G-CNN)."""
+        return [w * self.group_order for w in self.widths]
+
+    @property
+    def num_parameters(self) -> int:
+        return count_parameters(self)
+
+    @property
+    def divisor(self) -> int:
+        return 2**self.depth
+
+    # -- forward ----------------------------------------------------------------------------
+    def check_input(self, x: torch.Tensor) -> None:
+        """Raise ``ValueError`` naming the sizes unless ``x`` is (B, in_channels, H, W) with H, W divisible by 2**depth."""
+        if not isinstance(x, torch.Tensor) or x.ndim != 4:
+            shape = tuple(x.shape) if hasattr(x, "shape") else type(x).__name__
+            raise ValueError(f"{self.name} backbone expects a 4-D (B, C, H, W) tensor, got shape {shape}")
+        _, c, h, w = x.shape
+        if c != self.in_channels:
+            raise ValueError(f"{self.name} backbone expects {self.in_channels} input channels, got {c} (shape {tuple(x.shape)})")
+        if h % self.divisor or w % self.divisor:
+            raise ValueError(
+                f"{self.name} backbone with depth {self.depth} needs H and W divisible by 2**{self.depth} = "
+                f"{self.divisor}, got H={h}, W={w}"
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        self.check_input(x)
+        skips = []
+        for enc in self.encoders:
+            x = enc(x)
+            skips.append(x)
+            x = self.pool(x)
+        x = self.bottleneck(x)
+        for dec, skip in zip(self.decoders, reversed(skips), strict=True):
+            # Concatenating two field-major regular tensors is again field-major regular.
+            x = dec(torch.cat([self.up(x), skip], dim=1))
+        return self.head(x)
+
+    # -- export -----------------------------------------------------------------------------
+    def export(self) -> EAMBackbone:
+        """An equivalent copy made of plain torch modules (expanded conv weights, repeated BN stats), in eval mode.
+
+        The copy matches ``self.eval()`` (not train-mode BN, whose per-channel batch statistics differ).
+        For ``"unet"`` it is simply a copy.
+        """
+        out = export_module(self)
+        out.exported = True
+        return out
+
+    def extra_repr(self) -> str:
+        return (
+            f"name={self.name}, in_channels={self.in_channels}, base_width={self.base_width}, depth={self.depth}, "
+            f"kernel_size={self.kernel_size}, channels={self.channels}{', exported' if self.exported else ''}"
+        )
+
+
+def make_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> EAMBackbone:
+    """Build a backbone by name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
+
+    ``kwargs``: ``base_width``, ``depth`` (default 3), ``kernel_size`` (default 3), ``group_pool``,
+    ``upsample``, ``basis`` (see :class:`EAMBackbone`).
+    """
+    return EAMBackbone(name, in_channels=in_channels, **kwargs)
+
+
+def describe_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> dict[str, Any]:
+    """Sizes of a backbone without training it: name, group order, widths, channels per level, parameters."""
+    net = make_backbone(name, in_channels=in_channels, **kwargs)
+    return {
+        "name": net.name,
+        "group_order": net.group_order,
+        "base_width": net.base_width,
+        "depth": net.depth,
+        "kernel_size": net.kernel_size,
+        "widths": list(net.widths),
+        "channels": net.channels,
+        "num_parameters": net.num_parameters,
+        "num_parameters_exported": count_parameters(net.export()),
+    }

@@ -1,0 +1,183 @@
+"""Configuration of the Panda grasping env: the single source of truth for its parameters.
+
+The LeRobot env config (`eam_panda`, ``lerobot_eam.envs.lerobot_env``) inherits these fields, so
+``lerobot-eval --env.type=eam_panda --env.object=rect --env.rotation=random --env.region=full
+--env.distractors=3`` sets exactly the fields below.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from lerobot_eam.workspace import Workspace
+
+OBJECTS = ("cube", "rect")
+ROTATIONS = ("none", "90", "random")
+NAMED_REGIONS = ("full", "lower20", "left", "right")
+
+# Half extents (object x, y, z) in metres. "rect": long axis along object x, so at yaw 0 it lies
+# along base x = the image's vertical axis ("vertical rectangle" of the thesis).
+OBJECT_HALF_SIZES_M = {
+    "cube": (0.02, 0.02, 0.02),
+    "rect": (0.045, 0.015, 0.02),
+}
+
+
+@dataclass
+class GraspSchedule:
+    """Fixed-duration hover / descend / close / lift / hold schedule, in control steps.
+
+    The scripted expert and the EAM action head both turn one grasp point into per-step actions
+    through :meth:`lerobot_eam.envs.schedule.schedule_action`, so demonstrations and policy
+    rollouts execute exactly the same motion.
+
+    Heights are TCP heights above the table top (base-frame z), metres.
+    """
+
+    hover_height_m: float = 0.12
+    lift_height_m: float = 0.22
+    approach_steps: int = 15
+    descend_steps: int = 6
+    close_steps: int = 6
+    lift_steps: int = 8
+    hold_steps: int = 4
+
+    @property
+    def total_steps(self) -> int:
+        return self.approach_steps + self.descend_steps + self.close_steps + self.lift_steps + self.hold_steps
+
+
+@dataclass
+class PandaGraspConfig:
+    """Parameters of ``lerobot_eam/PandaGrasp-v0``.
+
+    Attributes:
+        object: target shape, ``"cube"`` (4 cm) or ``"rect"`` (9 x 3 x 4 cm box).
+        rotation: target yaw at reset: ``"none"`` (0), ``"90"`` (pi/2), ``"random"`` (U[-pi/2, pi/2]).
+        distractors: number of other shapes (boxes/cylinders of random size and non-red colour)
+            placed anywhere in the workspace without overlapping the target.
+        region: where the target spawns: ``"full"``, ``"lower20"`` (the lower 20 % of the image,
+            i.e. the strip nearest the robot, thesis 8.3), ``"left"`` / ``"right"`` (image halves),
+            or ``"box:x_min,x_max,y_min,y_max"`` in metres (base frame).
+        image_size: side of the square top image = action map, pixels.
+        workspace_*: the workspace rectangle in the base frame, metres.
+        camera_yaw_deg: yaw of the top camera about the workspace centre (thesis 8.1).
+        home_camera: also return the top image taken at reset (key ``top_home``): once the arm
+            moves it hides the workspace, and EAM predicts from the unoccluded home view.
+        wrist_camera: also return an eye-in-hand image (key ``wrist``), same size.
+        fps: control rate, Hz; each step runs ``physics_substeps`` MuJoCo steps of 1/(fps*substeps) s.
+        max_tcp_speed_m_s / max_yaw_rate_rad_s: speed limits of the straight-line TCP motion.
+        episode_length: steps before truncation (``max_episode_steps``).
+        terminate_on_success: end the episode once the object is lifted and held.
+        render_size: side of ``render()`` frames (overview camera), pixels.
+    """
+
+    object: str = "cube"
+    rotation: str = "none"
+    distractors: int = 0
+    region: str = "full"
+    image_size: int = 64
+    workspace_x_min_m: float = 0.25
+    workspace_x_max_m: float = 0.75
+    workspace_y_min_m: float = -0.25
+    workspace_y_max_m: float = 0.25
+    camera_yaw_deg: float = 0.0
+    home_camera: bool = True
+    wrist_camera: bool = False
+    fps: int = 10
+    physics_substeps: int = 50
+    max_tcp_speed_m_s: float = 0.6
+    max_yaw_rate_rad_s: float = 3.0
+    episode_length: int = 45
+    terminate_on_success: bool = True
+    render_size: int = 256
+    success_lift_m: float = 0.05
+    success_hold_steps: int = 2
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        if self.object not in OBJECTS:
+            raise ValueError(f"object must be one of {OBJECTS}, got {self.object!r}")
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
+        if not isinstance(self.distractors, int) or self.distractors < 0 or self.distractors > 8:
+            raise ValueError(f"distractors must be an integer in [0, 8], got {self.distractors!r}")
+        if self.image_size < 8 or self.image_size > 1024:
+            raise ValueError(f"image_size must be in [8, 1024] px, got {self.image_size}")
+        if self.fps <= 0 or self.physics_substeps <= 0:
+            raise ValueError(f"fps and physics_substeps must be positive, got {self.fps}, {self.physics_substeps}")
+        if self.episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+        self.workspace  # noqa: B018  (validates the rectangle)
+        self.region_box_m()  # validates the region string
+
+    @property
+    def workspace(self) -> Workspace:
+        return Workspace(
+            x_min_m=self.workspace_x_min_m,
+            x_max_m=self.workspace_x_max_m,
+            y_min_m=self.workspace_y_min_m,
+            y_max_m=self.workspace_y_max_m,
+            height_px=self.image_size,
+            width_px=self.image_size,
+            camera_yaw_rad=math.radians(self.camera_yaw_deg),
+        )
+
+    @property
+    def object_half_size_m(self) -> tuple[float, float, float]:
+        return OBJECT_HALF_SIZES_M[self.object]
+
+    @property
+    def control_dt_s(self) -> float:
+        return 1.0 / self.fps
+
+    def region_box_m(self) -> tuple[float, float, float, float]:
+        """Spawn region of the target centre as (x_min, x_max, y_min, y_max), base frame, metres.
+
+        Named regions are defined in image terms (camera yaw 0: image up = +x, image left = +y).
+        """
+        ws = self.workspace
+        x0, x1, y0, y1 = ws.x_min_m, ws.x_max_m, ws.y_min_m, ws.y_max_m
+        cy = 0.5 * (y0 + y1)
+        if self.region == "full":
+            return (x0, x1, y0, y1)
+        if self.region == "lower20":
+            return (x0, x0 + 0.2 * (x1 - x0), y0, y1)
+        if self.region == "left":
+            return (x0, x1, cy, y1)
+        if self.region == "right":
+            return (x0, x1, y0, cy)
+        if self.region.startswith("box:"):
+            try:
+                bx0, bx1, by0, by1 = (float(v) for v in self.region[4:].split(","))
+            except ValueError:
+                raise ValueError(
+                    f"region {self.region!r}: a custom box is 'box:x_min,x_max,y_min,y_max' in metres"
+                ) from None
+            if not (bx0 < bx1 and by0 < by1):
+                raise ValueError(f"region {self.region!r}: need x_min < x_max and y_min < y_max")
+            if not (ws.contains(bx0, by0) and ws.contains(bx1, by1)):
+                raise ValueError(
+                    f"region {self.region!r} is not inside the workspace x [{x0}, {x1}] m, y [{y0}, {y1}] m"
+                )
+            return (bx0, bx1, by0, by1)
+        raise ValueError(
+            f"region must be one of {NAMED_REGIONS} or 'box:x_min,x_max,y_min,y_max', got {self.region!r}"
+        )
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(PandaGraspConfig)}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> PandaGraspConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = set(values) - names
+        if unknown:
+            raise ValueError(f"unknown PandaGraspConfig fields: {sorted(unknown)}")
+        return cls(**values)
+
+
+__all__ = ["GraspSchedule", "PandaGraspConfig", "OBJECT_HALF_SIZES_M"]

@@ -1,0 +1,374 @@
+"""``lerobot_eam/PandaGrasp-v0``: top-down planar grasping with a simulated Franka Panda."""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede the first mujoco import
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+from lerobot_eam.envs.configuration import PandaGraspConfig  # noqa: E402
+from lerobot_eam.envs.ik import TcpIK  # noqa: E402
+from lerobot_eam.envs.scene import (  # noqa: E402
+    ARM_JOINTS,
+    DISTRACTOR_PALETTE,
+    FINGER_JOINTS,
+    FINGER_MAX_OPENING_M,
+    PARK_QPOS,
+    TABLE_TOP_Z_M,
+    SceneSpec,
+    build_model,
+)
+
+# Safe bounds of the action [x, y, z, yaw, gripper]: a margin around the workspace, the TCP never
+# below 1 cm (the finger tips reach ~7 mm below it), yaw in [-pi/2, pi/2] (the gripper is
+# symmetric under a half turn).
+ACTION_Z_RANGE_M = (0.01, 0.45)
+ACTION_XY_MARGIN_M = 0.05
+SETTLE_STEPS = 50  # physics steps at reset so that objects rest on the table
+
+
+def wrap_half_turn(angle_rad: float) -> float:
+    """Wrap an angle to [-pi/2, pi/2) (parallel-jaw grasps are symmetric under a half turn)."""
+    return (angle_rad + math.pi / 2) % math.pi - math.pi / 2
+
+
+def yaw_from_quat(quat_wxyz: np.ndarray) -> float:
+    w, x, y, z = quat_wxyz
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+class PandaGraspEnv(gym.Env):
+    """Franka Panda grasping one target box among distractors, seen by an aligned top camera.
+
+    Observation (dict):
+        ``pixels``: ``{"top": uint8 (H, W, 3)}`` live top image; plus ``"top_home"`` (image taken at
+        reset, arm parked outside the view) if ``config.home_camera``; plus ``"wrist"`` if
+        ``config.wrist_camera``.
+        ``agent_pos``: float32 [x, y, z, yaw, gripper] of the TCP (base frame, m, rad;
+        gripper 0 open .. 1 closed, measured from the finger joints).
+    Action: float32 [x, y, z, yaw, gripper]: absolute TCP target in the base frame, clipped to
+        safe bounds. ``step`` moves the commanded TCP towards it along a straight line under the
+        speed limits, solves IK with mink and runs the physics.
+    Info: ``is_success`` (target lifted >= ``success_lift_m`` and held between the fingers for
+        ``success_hold_steps`` steps), ``is_reached`` (thesis metric: the TCP was inside the
+        target's grasp region when the gripper closed), ``target_pose`` [x, y, yaw] at reset,
+        ``ik_error_m``.
+
+    Example:
+        >>> env = gym.make("lerobot_eam/PandaGrasp-v0", object="rect", rotation="random")
+        >>> obs, info = env.reset(seed=0)
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: PandaGraspConfig | dict | None = None, render_mode: str | None = "rgb_array", **overrides):
+        super().__init__()
+        if config is None:
+            config = PandaGraspConfig(**overrides)
+        elif isinstance(config, dict):
+            config = PandaGraspConfig.from_dict({**config, **overrides})
+        elif overrides:
+            config = PandaGraspConfig.from_dict({**config.to_dict(), **overrides})
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.config = config
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": config.fps}
+        self.workspace = config.workspace
+        self.task = f"grasp the red {'cube' if config.object == 'cube' else 'rectangle'}"
+        self.task_description = self.task
+
+        scene = SceneSpec(
+            workspace=self.workspace,
+            target_half_size_m=config.object_half_size_m,
+            num_distractors=config.distractors,
+            wrist_camera=config.wrist_camera,
+            render_width_px=config.render_size,
+            render_height_px=config.render_size,
+        )
+        self.model = build_model(scene)
+        self.model.opt.timestep = config.control_dt_s / config.physics_substeps
+        self.data = mujoco.MjData(self.model)
+        robot_model = build_model(SceneSpec(workspace=self.workspace, include_objects=False))
+        self.ik = TcpIK(robot_model)
+
+        self._arm_qpos_idx = np.array([self.model.joint(j).qposadr[0] for j in ARM_JOINTS])
+        self._finger_qpos_idx = np.array([self.model.joint(j).qposadr[0] for j in FINGER_JOINTS])
+        self._target_qpos_adr = self.model.joint("target_joint").qposadr[0]
+        self._target_body = self.model.body("target").id
+        self._tcp_site = self.model.site("tcp").id
+        self._distractor_geoms = [self.model.geom(f"distractor_{i}_geom").id for i in range(config.distractors)]
+        self._distractor_qpos_adr = [
+            self.model.joint(f"distractor_{i}_joint").qposadr[0] for i in range(config.distractors)
+        ]
+        self._robot_geoms = np.array(
+            [g for g in range(self.model.ngeom) if self.model.body(self.model.geom_bodyid[g]).name.startswith("panda0_")]
+        )
+
+        n = config.image_size
+        self._renderer = mujoco.Renderer(self.model, n, n)
+        self._render_renderer: mujoco.Renderer | None = None
+
+        ws = self.workspace
+        self.action_space = spaces.Box(
+            low=np.array(
+                [ws.x_min_m - ACTION_XY_MARGIN_M, ws.y_min_m - ACTION_XY_MARGIN_M, ACTION_Z_RANGE_M[0], -math.pi / 2, 0.0],
+                dtype=np.float32,
+            ),
+            high=np.array(
+                [ws.x_max_m + ACTION_XY_MARGIN_M, ws.y_max_m + ACTION_XY_MARGIN_M, ACTION_Z_RANGE_M[1], math.pi / 2, 1.0],
+                dtype=np.float32,
+            ),
+            dtype=np.float32,
+        )
+        image_space = spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8)
+        cams = {"top": image_space}
+        if config.home_camera:
+            cams["top_home"] = image_space
+        if config.wrist_camera:
+            cams["wrist"] = image_space
+        self.observation_space = spaces.Dict(
+            {
+                "pixels": spaces.Dict(cams),
+                "agent_pos": spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32),
+            }
+        )
+        self._home_image: np.ndarray | None = None
+        self._target_pose = np.zeros(3)
+        self._distractor_poses: list[tuple[float, float, float, float]] = []
+
+    # ------------------------------------------------------------------ sampling
+    def _footprint_half_extent(self, half_x: float, half_y: float, yaw: float) -> tuple[float, float]:
+        c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+        return half_x * c + half_y * s, half_x * s + half_y * c
+
+    def _sample_target_yaw(self) -> float:
+        if self.config.rotation == "none":
+            return 0.0
+        if self.config.rotation == "90":
+            return math.pi / 2
+        return float(self.np_random.uniform(-math.pi / 2, math.pi / 2))
+
+    def _sample_target(self) -> np.ndarray:
+        hx, hy, _ = self.config.object_half_size_m
+        yaw = self._sample_target_yaw()
+        ex, ey = self._footprint_half_extent(hx, hy, yaw)
+        ws = self.workspace
+        rx0, rx1, ry0, ry1 = self.config.region_box_m()
+        # The whole object stays inside the image; its centre inside the region.
+        lo_x, hi_x = max(rx0, ws.x_min_m + ex), min(rx1, ws.x_max_m - ex)
+        lo_y, hi_y = max(ry0, ws.y_min_m + ey), min(ry1, ws.y_max_m - ey)
+        if lo_x > hi_x or lo_y > hi_y:
+            raise ValueError(
+                f"region {self.config.region!r} is too small for a {self.config.object} that must lie fully "
+                "inside the workspace"
+            )
+        return np.array([self.np_random.uniform(lo_x, hi_x), self.np_random.uniform(lo_y, hi_y), yaw])
+
+    def _sample_distractors(self) -> list[tuple[float, float, float, float]]:
+        """(x, y, yaw, bounding radius) per distractor; sizes and colours are written to the model."""
+        hx, hy, _ = self.config.object_half_size_m
+        placed = [(self._target_pose[0], self._target_pose[1], math.hypot(hx, hy))]
+        ws = self.workspace
+        poses = []
+        for i, g in enumerate(self._distractor_geoms):
+            is_box = self.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+            half_h = float(self.np_random.uniform(0.012, 0.03))
+            if is_box:
+                half = self.np_random.uniform(0.012, 0.035, size=2)
+                self.model.geom_size[g] = [half[0], half[1], half_h]
+                radius = float(np.hypot(*half))
+            else:
+                r = float(self.np_random.uniform(0.012, 0.03))
+                self.model.geom_size[g] = [r, half_h, 0.0]
+                radius = r
+            # Keep the broad phase consistent with the new size.
+            self.model.geom_rbound[g] = float(np.linalg.norm([radius, half_h]))
+            self.model.geom_aabb[g, 3:] = [radius, radius, half_h]
+            colour = DISTRACTOR_PALETTE[int(self.np_random.integers(len(DISTRACTOR_PALETTE)))]
+            self.model.geom_rgba[g] = colour
+            for _ in range(500):
+                x = float(self.np_random.uniform(ws.x_min_m + radius, ws.x_max_m - radius))
+                y = float(self.np_random.uniform(ws.y_min_m + radius, ws.y_max_m - radius))
+                if all(math.hypot(x - px, y - py) > radius + pr + 0.015 for px, py, pr in placed):
+                    break
+            else:
+                raise RuntimeError(f"could not place distractor {i} without overlap; use fewer distractors")
+            yaw = float(self.np_random.uniform(-math.pi, math.pi))
+            placed.append((x, y, radius))
+            poses.append((x, y, yaw, half_h))
+        return poses
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._arm_qpos_idx] = PARK_QPOS
+        self.data.qpos[self._finger_qpos_idx] = FINGER_MAX_OPENING_M
+        self.data.ctrl[:7] = PARK_QPOS
+        self.data.ctrl[7:9] = FINGER_MAX_OPENING_M
+        self.ik.reset(PARK_QPOS)
+
+        if options and "target_pose" in options:
+            # Explicit placement (tests, evaluation grids): [x, y, yaw] in the base frame.
+            x, y, yaw = (float(v) for v in options["target_pose"])
+            if not self.workspace.contains(x, y):
+                raise ValueError(f"target_pose ({x:.3f}, {y:.3f}) m is outside the workspace")
+            self._target_pose = np.array([x, y, yaw])
+        else:
+            self._target_pose = self._sample_target()
+        hz = self.config.object_half_size_m[2]
+        a = self._target_qpos_adr
+        self.data.qpos[a : a + 3] = [self._target_pose[0], self._target_pose[1], TABLE_TOP_Z_M + hz]
+        self.data.qpos[a + 3 : a + 7] = [math.cos(self._target_pose[2] / 2), 0, 0, math.sin(self._target_pose[2] / 2)]
+
+        self._distractor_poses = self._sample_distractors()
+        for adr, (x, y, yaw, half_h) in zip(self._distractor_qpos_adr, self._distractor_poses, strict=True):
+            self.data.qpos[adr : adr + 3] = [x, y, TABLE_TOP_Z_M + half_h]
+            self.data.qpos[adr + 3 : adr + 7] = [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+
+        mujoco.mj_forward(self.model, self.data)
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(self.model, self.data)
+
+        self._cmd_pos = self.data.site_xpos[self._tcp_site].copy()
+        self._cmd_yaw = 0.0
+        self._cmd_arm_q = PARK_QPOS.copy()
+        self._target_z0 = float(self.data.xpos[self._target_body][2])
+        self._held_steps = 0
+        self._gripper_closed = False
+        self._is_reached = False
+        self._is_success = False
+        self._ik_error_m = 0.0
+        self._home_image = self._render_camera("top")
+        return self._observation(self._home_image), self._info()
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != (5,):
+            raise ValueError(f"action must have 5 values [x, y, z, yaw, gripper], got shape {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action contains NaN or inf: {action}")
+        action = np.clip(action, self.action_space.low, self.action_space.high)
+        target_pos, target_yaw, grip = action[:3], float(action[3]), float(action[4])
+
+        dt = self.config.control_dt_s
+        delta = target_pos - self._cmd_pos
+        dist = float(np.linalg.norm(delta))
+        max_step = self.config.max_tcp_speed_m_s * dt
+        self._cmd_pos = target_pos.copy() if dist <= max_step else self._cmd_pos + delta * (max_step / dist)
+        dyaw = target_yaw - self._cmd_yaw
+        self._cmd_yaw += float(np.clip(dyaw, -self.config.max_yaw_rate_rad_s * dt, self.config.max_yaw_rate_rad_s * dt))
+
+        q_prev = self._cmd_arm_q
+        q_new = self.ik.solve(self._cmd_pos, self._cmd_yaw)
+        self._ik_error_m = self.ik.position_error_m(self._cmd_pos)
+        finger = FINGER_MAX_OPENING_M * (1.0 - grip)
+        closing_now = grip >= 0.5 and not self._gripper_closed
+        self._gripper_closed = grip >= 0.5
+        if closing_now:
+            # Thesis metric: where the TCP is at the moment the gripper is told to close.
+            self._is_reached = self._tcp_in_grasp_region()
+        n = self.config.physics_substeps
+        for i in range(n):
+            # Interpolating joint targets over the substeps keeps the servo torques smooth.
+            self.data.ctrl[:7] = q_prev + (q_new - q_prev) * ((i + 1) / n)
+            self.data.ctrl[7:9] = finger
+            mujoco.mj_step(self.model, self.data)
+        self._cmd_arm_q = q_new
+
+        lifted = float(self.data.xpos[self._target_body][2]) - self._target_z0 >= self.config.success_lift_m
+        near_tcp = np.linalg.norm(self.data.xpos[self._target_body] - self.data.site_xpos[self._tcp_site]) < 0.05
+        self._held_steps = self._held_steps + 1 if (lifted and near_tcp and self._gripper_closed) else 0
+        self._is_success = self._held_steps >= self.config.success_hold_steps
+        terminated = bool(self._is_success and self.config.terminate_on_success)
+        obs = self._observation(self._render_camera("top"))
+        return obs, float(self._is_success), terminated, False, self._info()
+
+    def render(self):
+        if self._render_renderer is None:
+            s = self.config.render_size
+            self._render_renderer = mujoco.Renderer(self.model, s, s)
+        self._render_renderer.update_scene(self.data, "overview")
+        return self._render_renderer.render().copy()
+
+    def close(self):
+        for r in (self._renderer, self._render_renderer):
+            if r is not None:
+                r.close()
+        self._render_renderer = None
+
+    # ------------------------------------------------------------------ helpers
+    def _render_camera(self, camera: str) -> np.ndarray:
+        self._renderer.update_scene(self.data, camera)
+        return self._renderer.render().copy()
+
+    def _observation(self, top: np.ndarray) -> dict:
+        pixels = {"top": top}
+        if self.config.home_camera:
+            pixels["top_home"] = self._home_image
+        if self.config.wrist_camera:
+            pixels["wrist"] = self._render_camera("wrist")
+        return {"pixels": pixels, "agent_pos": self.tcp_state()}
+
+    def tcp_state(self) -> np.ndarray:
+        """[x, y, z, yaw, gripper] of the TCP (base frame, m, rad, 0 open..1 closed), float32."""
+        pos = self.data.site_xpos[self._tcp_site]
+        xmat = self.data.site_xmat[self._tcp_site].reshape(3, 3)
+        yaw = math.atan2(xmat[1, 0], xmat[0, 0])
+        opening = float(np.sum(self.data.qpos[self._finger_qpos_idx]))
+        gripper = 1.0 - opening / (2 * FINGER_MAX_OPENING_M)
+        return np.array([pos[0], pos[1], pos[2], yaw, gripper], dtype=np.float32)
+
+    def grasp_region_half_m(self) -> tuple[float, float]:
+        """Half extents (along object x, y) of the target's grasp region, object frame, metres.
+
+        The region a TCP must be inside for the thesis' "reached" metric: the top face inset by
+        5 mm (along the long axis of a rectangle also by the finger half-width, 1 cm), so that
+        both fingers land on the object.
+        """
+        hx, hy, _ = self.config.object_half_size_m
+        if self.config.object == "rect":
+            return hx - 0.01, hy - 0.005
+        return hx - 0.005, hy - 0.005
+
+    def target_pose_now(self) -> np.ndarray:
+        """Current [x, y, z, yaw] of the target (base frame, m, rad)."""
+        pos = self.data.xpos[self._target_body]
+        a = self._target_qpos_adr
+        return np.array([pos[0], pos[1], pos[2], yaw_from_quat(self.data.qpos[a + 3 : a + 7])])
+
+    def _tcp_in_grasp_region(self) -> bool:
+        x, y, z, yaw = self.target_pose_now()
+        tcp = self.data.site_xpos[self._tcp_site]
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = tcp[0] - x, tcp[1] - y
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        gx, gy = self.grasp_region_half_m()
+        top_z = z + self.config.object_half_size_m[2]
+        return bool(abs(u) <= gx and abs(v) <= gy and tcp[2] <= top_z)
+
+    def _info(self) -> dict:
+        return {
+            "is_success": bool(self._is_success),
+            "is_reached": bool(self._is_reached),
+            "target_pose": self._target_pose.astype(np.float32),
+            "ik_error_m": float(self._ik_error_m),
+        }
+
+    def robot_pixels_in_view(self) -> int:
+        """Number of top-camera pixels showing any robot geom (segmentation render)."""
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._renderer.update_scene(self.data, "top")
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        geom_ids = seg[..., 0][seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM]
+        return int(np.isin(geom_ids, self._robot_geoms).sum())

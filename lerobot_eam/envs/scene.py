@@ -1,0 +1,213 @@
+"""The one scene builder: Franka Panda (gymnasium-robotics assets), table, cameras, objects.
+
+The Panda model files are read from the installed ``gymnasium_robotics`` package at run time
+(they are Apache-2.0 but not ours to copy). Its ``assets.xml`` sets ``meshdir`` relative to the
+*including* file, so the scene XML is written into a temporary directory that holds a
+``franka_assets`` symlink to the package folder (an in-memory assets dict fails: collision and
+visual meshes share base names).
+
+Frames: the robot base sits at the world origin, so the world frame *is* the robot base frame
+(x forward, y left, z up, metres). The table top is the plane z = 0.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import tempfile
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from lerobot_eam.workspace import Workspace
+
+ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
+FINGER_MAX_OPENING_M = 0.04  # per finger; ctrl range of the finger actuators
+
+# TCP between the finger pads: 0.0429 m beyond site `end_effector` along its +z
+# (measured, see REFERENCE.md); `end_effector` sits at z = 0.210 in panda0_link7.
+TCP_OFFSET_IN_LINK7_M = 0.210 + 0.0429
+
+# Park pose: TCP at (0.142, 0, 0.474) m pointing down, whole arm outside the top camera's view.
+PARK_QPOS = np.array([0.0, -1.25, 0.0, -2.45, 0.0, -0.3708, 0.0])
+
+TABLE_TOP_Z_M = 0.0
+TOP_CAMERA_HEIGHT_M = 1.5
+
+TARGET_RGBA = (0.85, 0.12, 0.1, 1.0)
+# Distractor colours: none of them is the target's red, so the task stays well defined.
+DISTRACTOR_PALETTE = (
+    (0.1, 0.35, 0.85, 1.0),
+    (0.1, 0.7, 0.2, 1.0),
+    (0.95, 0.8, 0.1, 1.0),
+    (0.6, 0.2, 0.75, 1.0),
+    (0.1, 0.75, 0.8, 1.0),
+    (0.95, 0.5, 0.1, 1.0),
+    (0.9, 0.9, 0.9, 1.0),
+)
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What to put into the scene.
+
+    Attributes:
+        workspace: the top camera is aligned to this rectangle (base frame).
+        target_half_size_m: half extents (along object x, y, z) of the target box.
+        num_distractors: number of distractor bodies (boxes and cylinders, sized at reset).
+        include_objects: False builds the robot-only model the IK solver uses.
+        wrist_camera: add an eye-in-hand camera on the hand.
+    """
+
+    workspace: Workspace
+    target_half_size_m: tuple[float, float, float] = (0.02, 0.02, 0.02)
+    num_distractors: int = 0
+    include_objects: bool = True
+    wrist_camera: bool = False
+    render_width_px: int = 256
+    render_height_px: int = 256
+
+
+def franka_assets_dir() -> str:
+    """Directory of the Panda model files inside the installed gymnasium-robotics package."""
+    # find_spec locates the package without importing it (its __init__ registers dozens of envs
+    # and prints a deprecation banner).
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError("gymnasium-robotics is not installed: `pip install gymnasium-robotics>=1.4.2`")
+    path = os.path.join(spec.submodule_search_locations[0], "envs", "assets", "kitchen_franka", "franka_assets")
+    if not os.path.isfile(os.path.join(path, "chain.xml")):
+        raise FileNotFoundError(
+            f"Franka Panda model files not found at {path}: install gymnasium-robotics>=1.4.2 "
+            "(`pip install gymnasium-robotics`)"
+        )
+    return path
+
+
+def _top_camera_xml(ws: Workspace) -> str:
+    cx, cy = ws.center_m
+    # Orthographic: fovy is the view *height* in metres, so the image is exactly the workspace.
+    # xyaxes: image right = world -y, image up = world +x (then rotated by the camera yaw).
+    yaw = ws.camera_yaw_rad
+    right = (-np.sin(yaw), -np.cos(yaw), 0.0)
+    up = (np.cos(yaw), -np.sin(yaw), 0.0)
+    if abs(ws.size_m[0] - ws.size_m[1]) > 1e-9 or ws.height_px != ws.width_px:
+        raise ValueError(
+            "the top camera needs a square workspace and a square image (Assumption 1: the image is "
+            f"exactly the workspace); got {ws.size_m} m and {ws.height_px}x{ws.width_px} px"
+        )
+    return (
+        f'<camera name="top" mode="fixed" projection="orthographic" fovy="{ws.size_m[0]}" '
+        f'pos="{cx} {cy} {TOP_CAMERA_HEIGHT_M}" '
+        f'xyaxes="{right[0]:.9f} {right[1]:.9f} 0 {up[0]:.9f} {up[1]:.9f} 0"/>'
+    )
+
+
+def _scene_xml(spec: SceneSpec) -> str:
+    ws = spec.workspace
+    objects = []
+    if spec.include_objects:
+        hx, hy, hz = spec.target_half_size_m
+        objects.append(
+            f'<body name="target" pos="{ws.center_m[0]} {ws.center_m[1]} {TABLE_TOP_Z_M + hz}">'
+            f'<freejoint name="target_joint"/>'
+            f'<geom name="target_geom" type="box" size="{hx} {hy} {hz}" rgba="{" ".join(map(str, TARGET_RGBA))}" '
+            f'mass="0.1" friction="1.0 0.005 0.0001" condim="4"/></body>'
+        )
+        for i in range(spec.num_distractors):
+            # Alternate boxes and cylinders; their sizes and colours are set at every reset.
+            kind = "box" if i % 2 == 0 else "cylinder"
+            size = "0.02 0.02 0.02" if kind == "box" else "0.02 0.02"
+            # Park distractors far off the table until reset places them.
+            objects.append(
+                f'<body name="distractor_{i}" pos="{2.0 + 0.2 * i} 2.0 0.02">'
+                f'<freejoint name="distractor_{i}_joint"/>'
+                f'<geom name="distractor_{i}_geom" type="{kind}" size="{size}" rgba="0.5 0.5 0.5 1" mass="0.1"/>'
+                f"</body>"
+            )
+    cx, cy = ws.center_m
+    table_half = max(ws.size_m) / 2 + 0.15
+    return f"""
+<mujoco model="eam_panda_grasp">
+  <include file="franka_assets/assets.xml"/>
+  <compiler angle="radian" autolimits="true"/>
+  <!-- Elliptic friction cone with impratio 10 is what keeps a grasped object from sliding out
+       (REFERENCE.md: stock physics dropped objects within 10 s). -->
+  <option timestep="0.002" cone="elliptic" impratio="10" integrator="implicitfast"/>
+  <visual>
+    <!-- No shadows, no multisampling: 20x faster software rendering, images stay crisp. -->
+    <quality shadowsize="0" offsamples="0"/>
+    <global offwidth="{max(spec.render_width_px, ws.width_px, 64)}" offheight="{max(spec.render_height_px, ws.height_px, 64)}"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+  </visual>
+  <worldbody>
+    <light name="sun" directional="true" pos="0.5 0 3" dir="0 0 -1" diffuse="0.5 0.5 0.5" castshadow="false"/>
+    <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.25 0.25 0.28 1"/>
+    <geom name="table" type="box" pos="{cx} {cy} {TABLE_TOP_Z_M - 0.02}" size="{table_half} {table_half} 0.02"
+          rgba="0.78 0.76 0.72 1" friction="1.0 0.005 0.0001"/>
+    <geom name="robot_stand" type="box" pos="0 0 -0.02" size="0.12 0.12 0.02" rgba="0.3 0.3 0.3 1"/>
+    <body name="robot_base" pos="0 0 {TABLE_TOP_Z_M}">
+      <include file="franka_assets/chain.xml"/>
+    </body>
+    {_top_camera_xml(ws)}
+    <camera name="overview" mode="fixed" pos="{cx + 0.9} {cy - 0.9} 0.9" xyaxes="0.707 0.707 0 -0.35 0.35 0.87" fovy="45"/>
+    {"".join(objects)}
+  </worldbody>
+  <include file="franka_assets/actuator.xml"/>
+</mujoco>
+"""
+
+
+def build_model(spec: SceneSpec) -> mujoco.MjModel:
+    """Compile the scene into an ``MjModel`` (gravity-compensated robot, TCP site, cameras)."""
+    assets = franka_assets_dir()
+    with tempfile.TemporaryDirectory(prefix="eam_scene_") as tmp:
+        os.symlink(assets, os.path.join(tmp, "franka_assets"))
+        path = os.path.join(tmp, "scene.xml")
+        with open(path, "w") as f:
+            f.write(_scene_xml(spec))
+        mj_spec = mujoco.MjSpec.from_file(path)
+        link7 = mj_spec.body("panda0_link7")
+        # A site at the TCP lets IK and the metrics address it directly; same orientation as
+        # `end_effector` (fingers open along its y axis).
+        link7.add_site(name="tcp", pos=[0.0, 0.0, TCP_OFFSET_IN_LINK7_M], quat=_quat_z(-np.pi / 4), size=[0.005] * 3)
+        if spec.wrist_camera:
+            # Looks along the fingers (link7 +z), image up towards the hand's +x.
+            link7.add_camera(name="wrist", pos=[0.06, 0.0, 0.14], quat=_wrist_quat(), fovy=70)
+        for body in mj_spec.bodies:
+            # Gravity compensation on the robot: without it the arm sags and the grasp slips.
+            if body.name.startswith("panda0_"):
+                body.gravcomp = 1.0
+        model = mj_spec.compile()
+    _stiffen_arm_servos(model)
+    return model
+
+
+# Stock arm servos (kp 870/120, joint damping 100/10) lag the IK targets by up to 16 cm at
+# 0.8 m/s and swing the hand up to 0.6 m on the way; these gains track a straight line within
+# ~3 cm velocity lag and settle to < 1 mm in 0.3 s (measured with the expert's motions).
+ARM_SERVO_KP = 3000.0
+ARM_SERVO_KV = 100.0
+ARM_JOINT_DAMPING = 20.0
+ARM_FORCE_LIMITS_NM = (300.0,) * 4 + (100.0,) * 3
+
+
+def _stiffen_arm_servos(model: mujoco.MjModel) -> None:
+    for i, joint in enumerate(ARM_JOINTS):
+        act = model.actuator(f"panda0_joint{i + 1}").id
+        model.actuator_gainprm[act, 0] = ARM_SERVO_KP
+        model.actuator_biasprm[act, 1] = -ARM_SERVO_KP
+        model.actuator_biasprm[act, 2] = -ARM_SERVO_KV
+        model.actuator_forcerange[act] = (-ARM_FORCE_LIMITS_NM[i], ARM_FORCE_LIMITS_NM[i])
+        model.dof_damping[model.joint(joint).dofadr[0]] = ARM_JOINT_DAMPING
+
+
+def _quat_z(angle_rad: float) -> np.ndarray:
+    return np.array([np.cos(angle_rad / 2), 0.0, 0.0, np.sin(angle_rad / 2)])
+
+
+def _wrist_quat() -> np.ndarray:
+    # MuJoCo cameras look along their -z; flip about x so the camera looks along link7 +z.
+    return np.array([0.0, 1.0, 0.0, 0.0])

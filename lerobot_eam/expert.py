@@ -1,0 +1,84 @@
+"""Scripted IK expert (thesis 5.1 / 7.3): uses the ground-truth object pose.
+
+Gripper perpendicular to the table, straight-line paths, a random grasp point inside the object's
+graspable region, yaw aligned with the object; hover, descend, close, lift (the shared
+:func:`lerobot_eam.envs.schedule.schedule_action`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lerobot_eam.envs.configuration import GraspSchedule
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv, wrap_half_turn
+from lerobot_eam.envs.schedule import schedule_action
+
+
+def grasp_height_m(object_half_height_m: float) -> float:
+    """TCP height for a grasp at the object's mid height (never lower than 1.2 cm)."""
+    return max(object_half_height_m, 0.012)
+
+
+@dataclass
+class ScriptedGraspExpert:
+    """Plans one grasp per episode from the env's ground truth and plays the schedule.
+
+    ``grasp_fraction`` scales the env's grasp region (0.5 = the inner half) so that sampled grasp
+    points keep a margin from its edge.
+
+    Example:
+        >>> expert = ScriptedGraspExpert(np.random.default_rng(0))
+        >>> obs, info = env.reset(seed=0)
+        >>> grasp = expert.plan(env.unwrapped)          # [x, y, z, yaw]
+        >>> action = expert.action(0)
+    """
+
+    rng: np.random.Generator
+    schedule: GraspSchedule = field(default_factory=GraspSchedule)
+    grasp_fraction: float = 0.5
+    grasp: np.ndarray | None = None
+
+    def plan(self, env: PandaGraspEnv) -> np.ndarray:
+        x, y, z, yaw = env.target_pose_now()
+        gx, gy = env.grasp_region_half_m()
+        u = self.rng.uniform(-gx, gx) * self.grasp_fraction
+        v = self.rng.uniform(-gy, gy) * self.grasp_fraction
+        c, s = math.cos(yaw), math.sin(yaw)
+        gx_w, gy_w = x + c * u - s * v, y + s * u + c * v
+        # Fingers close along the TCP's y axis; aligning the TCP x axis with the object's x axis
+        # squeezes a rectangle across its short side. A cube is symmetric under quarter turns.
+        period = math.pi / 2 if env.config.object == "cube" else math.pi
+        grasp_yaw = (yaw + period / 2) % period - period / 2
+        grasp_yaw = wrap_half_turn(grasp_yaw)
+        z_grasp = grasp_height_m(env.config.object_half_size_m[2])
+        self.grasp = np.array([gx_w, gy_w, z_grasp, grasp_yaw], dtype=np.float32)
+        return self.grasp
+
+    def action(self, step: int) -> np.ndarray:
+        if self.grasp is None:
+            raise RuntimeError("call plan(env) after reset() before asking for actions")
+        return schedule_action(self.schedule, step, self.grasp)
+
+
+def run_expert_episode(env: PandaGraspEnv, expert: ScriptedGraspExpert, seed: int, record=None):
+    """Roll out one expert episode; ``record(obs, action, info)`` is called per step before it runs.
+
+    Returns (success, reached, grasp, frames) where frames counts the steps taken.
+    """
+    obs, info = env.reset(seed=seed)
+    grasp = expert.plan(env)
+    success = reached = False
+    steps = expert.schedule.total_steps
+    for t in range(steps):
+        action = expert.action(t)
+        if record is not None:
+            record(obs, action, info)
+        obs, _, terminated, truncated, info = env.step(action)
+        success = success or info["is_success"]
+        reached = reached or info["is_reached"]
+        if terminated or truncated:
+            break
+    return success, reached, grasp, t + 1

@@ -1,0 +1,28 @@
+# Sourced by the README's commands: create or reuse the project's Python 3.12 venv and install
+# the package with everything it needs. Idempotent: a second run only checks.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="$ROOT/.venv"
+find_python312() {
+  for cand in python3.12 "$(command -v pyenv >/dev/null 2>&1 && PYENV_VERSION="$(pyenv versions --bare 2>/dev/null | grep -E '^3\.12' | tail -1)" pyenv which python3.12 2>/dev/null)" \
+              /root/.pyenv/versions/3.12*/bin/python3.12 /usr/local/bin/python3.12 /usr/bin/python3.12; do
+    [ -n "$cand" ] || continue
+    if "$cand" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then echo "$cand"; return 0; fi
+  done
+  return 1
+}
+if [ ! -x "$VENV/bin/python" ]; then
+  PY="$(find_python312)" || { echo "error: Python 3.12 not found (LeRobot 0.6.1 needs >= 3.12)" >&2; exit 1; }
+  echo "[setup] creating $VENV with $PY"
+  "$PY" -m venv "$VENV"
+fi
+STAMP="$VENV/.installed-$(sha1sum "$ROOT/pyproject.toml" | cut -c1-12)"
+if [ ! -f "$STAMP" ]; then
+  echo "[setup] installing lerobot_policy_eam and its dependencies (first run: a few minutes)"
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+  "$VENV/bin/python" -m pip install -q -e "$ROOT[test]"
+  touch "$STAMP"
+fi
+export PATH="$VENV/bin:$PATH"
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+export HF_HUB_OFFLINE=1
