@@ -8,7 +8,7 @@ The LeRobot env config (`eam_panda`, ``lerobot_eam.envs.lerobot_env``) inherits 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from lerobot_eam.workspace import Workspace
 
@@ -26,7 +26,7 @@ OBJECT_HALF_SIZES_M = {
 
 @dataclass
 class GraspSchedule:
-    """Fixed-duration hover / descend / close / lift / hold schedule, in control steps.
+    """Fixed-duration hover / descend / close / lift / hold schedule, in control steps at 10 Hz.
 
     The scripted expert and the EAM action head both turn one grasp point into per-step actions
     through :meth:`lerobot_eam.envs.schedule.schedule_action`, so demonstrations and policy
@@ -42,6 +42,12 @@ class GraspSchedule:
     close_steps: int = 6
     lift_steps: int = 8
     hold_steps: int = 4
+
+    def scaled_to_fps(self, fps: int) -> GraspSchedule:
+        """The same motion at another control rate (step counts above are for 10 Hz)."""
+        k = fps / 10.0
+        steps = ("approach_steps", "descend_steps", "close_steps", "lift_steps", "hold_steps")
+        return replace(self, **{name: max(1, round(getattr(self, name) * k)) for name in steps})
 
     @property
     def total_steps(self) -> int:
