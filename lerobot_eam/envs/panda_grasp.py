@@ -312,7 +312,7 @@ class PandaGraspEnv(gym.Env):
     def _observation(self, top: np.ndarray) -> dict:
         pixels = {"top": top}
         if self.config.home_camera:
-            pixels["top_home"] = self._home_image
+            pixels["top_home"] = self._home_image.copy()  # a fresh array per observation (users keep them)
         if self.config.wrist_camera:
             pixels["wrist"] = self._render_camera("wrist")
         return {"pixels": pixels, "agent_pos": self.tcp_state()}

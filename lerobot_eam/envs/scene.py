@@ -89,10 +89,10 @@ def franka_assets_dir() -> str:
 def _top_camera_xml(ws: Workspace) -> str:
     cx, cy = ws.center_m
     # Orthographic: fovy is the view *height* in metres, so the image is exactly the workspace.
-    # xyaxes: image right = world -y, image up = world +x (then rotated by the camera yaw).
+    # xyaxes: at yaw 0 image right = base -y, image up = base +x; a yaw turns both about +z.
     yaw = ws.camera_yaw_rad
-    right = (-np.sin(yaw), -np.cos(yaw), 0.0)
-    up = (np.cos(yaw), -np.sin(yaw), 0.0)
+    right = (np.sin(yaw), -np.cos(yaw), 0.0)
+    up = (np.cos(yaw), np.sin(yaw), 0.0)
     if abs(ws.size_m[0] - ws.size_m[1]) > 1e-9 or ws.height_px != ws.width_px:
         raise ValueError(
             "the top camera needs a square workspace and a square image (Assumption 1: the image is "

@@ -1,0 +1,23 @@
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+def red_mask(image: np.ndarray) -> np.ndarray:
+    """Pixels showing the (red) target object."""
+    r, g, b = (image[..., i].astype(int) for i in range(3))
+    return (r > 120) & (g < 90) & (b < 90) & (r - g > 60)
+
+
+@pytest.fixture(scope="session")
+def cube_env():
+    from lerobot_eam.envs.configuration import PandaGraspConfig
+    from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+
+    env = PandaGraspEnv(PandaGraspConfig(object="cube"))
+    yield env
+    env.close()

@@ -1,0 +1,213 @@
+"""Demonstrations as LeRobotDataset v3: round trip, labels, reproducibility, crash safety, CLI errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import red_mask
+
+from datasets_gen.__main__ import main as cli_main
+from datasets_gen.generate import GENERATION_FILE, GenerationConfig, generate
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.workspace import Workspace
+
+REPO = "test/eam_demo"
+ENV = PandaGraspConfig(object="rect", rotation="random", distractors=2)
+
+
+def _load(root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(REPO, root=root)
+
+
+def _episode_arrays(ds):
+    """(actions, top images) per episode, as numpy arrays."""
+    hf = ds.hf_dataset.with_format("numpy")
+    ep = np.asarray(hf["episode_index"])
+    actions = np.asarray(hf["action"])
+    out = []
+    for e in range(ds.num_episodes):
+        idx = np.nonzero(ep == e)[0]
+        imgs = np.stack([np.asarray(ds[int(i)]["observation.images.top"]) for i in idx[:3]])
+        out.append((actions[idx], imgs))
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ref") / "ds"
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=3, grasps_per_location=2, seed=5, env=ENV, checkpoint_every=2)
+    generate(cfg, progress=False)
+    return root
+
+
+def test_round_trip_keys_dtypes_shapes(reference):
+    ds = _load(reference)
+    assert ds.num_episodes == 6
+    item = ds[0]
+    assert item["observation.images.top"].shape == (3, 64, 64)
+    assert item["observation.images.top_home"].shape == (3, 64, 64)
+    assert item["observation.state"].shape == (5,) and item["action"].shape == (5,)
+    assert item["grasp_target"].shape == (4,)
+    assert str(item["action"].dtype) == "torch.float32"
+    assert item["task"] == "grasp the red rectangle"
+    card = (Path(reference) / "README.md").read_text()
+    for needle in ['"num_locations": 3', '"grasps_per_location": 2', '"seed": 5', '"object": "rect"', '"distractors": 2']:
+        assert needle in card
+
+
+def test_grasp_target_maps_onto_the_object_in_frame_0(reference):
+    ds = _load(reference)
+    ws = Workspace()
+    hf = ds.hf_dataset.with_format("numpy")
+    frame_idx = np.asarray(hf["frame_index"])
+    for i in np.nonzero(frame_idx == 0)[0]:
+        item = ds[int(i)]
+        img = (item["observation.images.top"].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+        x, y = float(item["grasp_target"][0]), float(item["grasp_target"][1])
+        r, c = ws.pixel_index(x, y)
+        mask = red_mask(img)
+        # the labelled pixel shows the object (allow the 1-px anti-aliased border)
+        assert mask[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].any(), (i, r, c)
+
+
+def test_grasps_of_one_location_share_the_scene_but_not_the_grasp_point(reference):
+    record = json.loads((Path(reference) / GENERATION_FILE).read_text())
+    eps = record["episodes"]
+    assert [(e["location"], e["grasp"]) for e in eps] == [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]
+    assert eps[0]["target_pose"] == eps[1]["target_pose"]
+    assert eps[0]["grasp_target"] != eps[1]["grasp_target"]
+
+
+def test_same_seed_reproduces_identical_actions_and_images(reference, tmp_path):
+    root = tmp_path / "again"
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, grasps_per_location=2, seed=5, env=ENV)
+    generate(cfg, progress=False)
+    a, b = _episode_arrays(_load(reference))[:4], _episode_arrays(_load(root))
+    for (act_a, img_a), (act_b, img_b) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(act_a, act_b)
+        np.testing.assert_array_equal(img_a, img_b)
+
+
+def _cli(root, n, extra=()):
+    return [
+        sys.executable, "-m", "datasets_gen", "--repo-id", REPO, "--root", str(root), "--num-locations", str(n),
+        "--grasps-per-location", "2", "--seed", "5", "--object", "rect", "--rotation", "random", "--distractors", "2",
+        "--checkpoint-every", "2", "--no-progress", *extra,
+    ]
+
+
+def _wait_for_episodes(root, at_least, proc, timeout_s=240):
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        path = Path(root) / GENERATION_FILE
+        if path.exists():
+            try:
+                if len(json.loads(path.read_text())["episodes"]) >= at_least:
+                    return
+            except (json.JSONDecodeError, FileNotFoundError):
+                pass
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise TimeoutError
+
+
+def test_sigint_and_sigkill_leave_loadable_datasets_and_resume_completes_them(reference, tmp_path):
+    root = tmp_path / "crash"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # SIGINT: finishes the episode in flight and publishes everything recorded so far.
+    proc = subprocess.Popen(_cli(root, 3), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_episodes(root, 2, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    n_int = _load(root).num_episodes
+    assert 2 <= n_int < 6
+    assert len(json.loads((root / GENERATION_FILE).read_text())["episodes"]) == n_int
+
+    # SIGKILL in the middle of a later batch: the last published dataset survives intact.
+    proc = subprocess.Popen(_cli(root, 3, ["--resume"]), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_episodes(root, n_int + 1, proc)
+    time.sleep(0.8)  # well into the next episode
+    proc.kill()
+    proc.wait()
+    n_kill = _load(root).num_episodes
+    assert n_kill >= n_int + 1
+
+    # --resume completes to the requested count, no duplicates, same data as an uninterrupted run.
+    done = subprocess.run(_cli(root, 3, ["--resume"]), env=env, capture_output=True, timeout=240)
+    assert done.returncode == 0, done.stderr.decode()[-2000:]
+    ds = _load(root)
+    assert ds.num_episodes == 6
+    record = json.loads((root / GENERATION_FILE).read_text())
+    keys = [(e["location"], e["grasp"]) for e in record["episodes"]]
+    assert len(set(keys)) == len(keys) == 6
+    for (act_a, img_a), (act_b, img_b) in zip(_episode_arrays(_load(reference)), _episode_arrays(ds), strict=True):
+        np.testing.assert_array_equal(act_a, act_b)
+        np.testing.assert_array_equal(img_a, img_b)
+    assert not any(p.name.startswith(".") for p in root.parent.iterdir() if p.name != root.name), "staging left behind"
+
+
+def test_existing_dataset_without_resume_is_refused_and_untouched(reference, capsys):
+    before = sorted(p.stat().st_mtime_ns for p in Path(reference).rglob("*") if p.is_file())
+    code = cli_main(["--repo-id", REPO, "--root", str(reference), "--num-locations", "3", "--object", "rect", "--no-progress"])
+    assert code == 2
+    assert "already exists" in capsys.readouterr().err
+    after = sorted(p.stat().st_mtime_ns for p in Path(reference).rglob("*") if p.is_file())
+    assert before == after
+
+
+def test_resume_with_different_parameters_is_refused(reference, capsys):
+    code = cli_main(["--repo-id", REPO, "--root", str(reference), "--num-locations", "3", "--object", "cube", "--resume", "--no-progress"])
+    assert code == 2
+    assert "different parameters" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["--num-locations", "0"], "--num-locations must be >= 1"),
+        (["--grasps-per-location", "0"], "--grasps-per-location must be >= 1"),
+        (["--region", "middle"], "region must be one of"),
+        (["--distractors", "20"], "distractors must be"),
+        (["--image-size", "4"], "image_size must be"),
+    ],
+)
+def test_bad_flags_give_clear_errors(tmp_path, capsys, args, match):
+    code = cli_main(["--repo-id", REPO, "--root", str(tmp_path / "x"), "--no-progress", *args])
+    assert code == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_repo_id_and_unknown_object(tmp_path, capsys):
+    assert cli_main(["--repo-id", "noslash", "--root", str(tmp_path / "x")]) == 2
+    assert "--repo-id must look like" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main(["--repo-id", REPO, "--object", "sphere"])
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_push_publishes_into_a_local_hub_dir(reference, tmp_path):
+    from datasets_gen.push import push
+
+    dst = push(str(reference), str(tmp_path / "hub"), "someone/grasps")
+    assert dst == tmp_path / "hub" / "someone" / "grasps"
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    assert LeRobotDataset("someone/grasps", root=dst).num_episodes == 6
+    with pytest.raises(Exception, match="already exists"):
+        push(str(reference), str(tmp_path / "hub"), "someone/grasps")
+
+
+def test_hub_dir_layout(tmp_path):
+    code = cli_main(["--repo-id", "me/tiny", "--hub-dir", str(tmp_path), "--num-locations", "1", "--no-progress"])
+    assert code == 0
+    assert (tmp_path / "me" / "tiny" / "meta" / "info.json").exists()

@@ -1,0 +1,187 @@
+"""The Panda grasp env: camera alignment, reproducibility, API contract, clear errors."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import red_mask
+
+import lerobot_eam  # noqa: F401  (registers the gym id)
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+
+# Cube centres at the workspace centre and near each corner (the 4 cm cube must fit inside).
+CORNER_INSET_M = 0.03
+PLACEMENTS = [
+    (0.5, 0.0),
+    (0.25 + CORNER_INSET_M, -0.25 + CORNER_INSET_M),
+    (0.25 + CORNER_INSET_M, 0.25 - CORNER_INSET_M),
+    (0.75 - CORNER_INSET_M, -0.25 + CORNER_INSET_M),
+    (0.75 - CORNER_INSET_M, 0.25 - CORNER_INSET_M),
+]
+
+
+def _centroid(mask: np.ndarray) -> tuple[float, float]:
+    rows, cols = np.nonzero(mask)
+    assert rows.size > 0, "target not visible"
+    return float(rows.mean()), float(cols.mean())
+
+
+@pytest.mark.parametrize("x,y", PLACEMENTS)
+def test_rendered_object_appears_at_world_to_pixel(cube_env, x, y):
+    obs, _ = cube_env.reset(seed=0, options={"target_pose": [x, y, 0.0]})
+    row, col = _centroid(red_mask(obs["pixels"]["top"]))
+    er, ec = cube_env.workspace.world_to_pixel(x, y)
+    assert abs(row - er) <= 1.0 and abs(col - ec) <= 1.0, (row, col, er, ec)
+
+
+def test_yawed_camera_and_workspace_mapping_agree():
+    env = PandaGraspEnv(PandaGraspConfig(object="cube", camera_yaw_deg=90.0))
+    try:
+        for x, y in [(0.6, 0.15), (0.35, -0.1)]:
+            obs, _ = env.reset(seed=0, options={"target_pose": [x, y, 0.0]})
+            row, col = _centroid(red_mask(obs["pixels"]["top"]))
+            er, ec = env.workspace.world_to_pixel(x, y)
+            assert abs(row - er) <= 1.0 and abs(col - ec) <= 1.0
+    finally:
+        env.close()
+
+
+def test_arm_does_not_occlude_the_workspace_at_reset(cube_env):
+    for seed in range(3):
+        cube_env.reset(seed=seed)
+        assert cube_env.robot_pixels_in_view() == 0
+
+
+def test_reset_with_the_same_seed_reproduces_images_and_rollouts(cube_env):
+    actions = [np.array([0.5, 0.1, 0.2, 0.3, 0.0], np.float32)] * 3 + [np.array([0.4, -0.1, 0.1, 0.0, 1.0], np.float32)] * 3
+
+    def rollout(seed):
+        obs, _ = cube_env.reset(seed=seed)
+        frames = [obs["pixels"]["top"].copy()]
+        states = [obs["agent_pos"].copy()]
+        for a in actions:
+            obs, *_ = cube_env.step(a)
+            frames.append(obs["pixels"]["top"].copy())
+            states.append(obs["agent_pos"].copy())
+        return np.stack(frames), np.stack(states)
+
+    f1, s1 = rollout(7)
+    f2, s2 = rollout(7)
+    f3, _ = rollout(8)
+    np.testing.assert_array_equal(f1, f2)
+    np.testing.assert_array_equal(s1, s2)
+    assert not np.array_equal(f1[0], f3[0]), "different seeds should place the object differently"
+
+
+def test_passes_gymnasium_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("lerobot_eam/PandaGrasp-v0", object="rect", distractors=2, disable_env_checker=True)
+    try:
+        check_env(env.unwrapped, skip_render_check=False)
+    finally:
+        env.close()
+
+
+def test_observation_and_info_contract(cube_env):
+    obs, info = cube_env.reset(seed=1)
+    assert obs["pixels"]["top"].dtype == np.uint8 and obs["pixels"]["top"].shape == (64, 64, 3)
+    np.testing.assert_array_equal(obs["pixels"]["top_home"], obs["pixels"]["top"])
+    assert obs["agent_pos"].dtype == np.float32 and obs["agent_pos"].shape == (5,)
+    assert set(info) >= {"is_success", "is_reached"} and info["is_success"] is False
+    # The home image stays the reset-time view while the arm moves into the workspace.
+    x, y, _ = info["target_pose"]
+    for _ in range(15):
+        obs, _, _, _, info = cube_env.step(np.array([x, y, 0.05, 0.0, 0.0], np.float32))
+    np.testing.assert_array_equal(obs["pixels"]["top_home"], cube_env._home_image)
+    assert red_mask(obs["pixels"]["top"]).sum() < red_mask(obs["pixels"]["top_home"]).sum(), "the hand should hide the cube"
+    np.testing.assert_allclose(obs["agent_pos"][:3], [x, y, 0.05], atol=0.01)
+    assert cube_env.render().shape == (256, 256, 3)
+
+
+def test_actions_are_clipped_to_safe_bounds(cube_env):
+    cube_env.reset(seed=0)
+    for _ in range(30):
+        obs, *_ = cube_env.step(np.array([2.0, 0.0, -1.0, 0.0, 0.0], np.float32))
+    assert obs["agent_pos"][0] <= cube_env.action_space.high[0] + 0.01
+    assert obs["agent_pos"][2] >= cube_env.action_space.low[2] - 0.005
+
+
+def test_bad_actions_raise_clear_errors(cube_env):
+    cube_env.reset(seed=0)
+    with pytest.raises(ValueError, match="5 values"):
+        cube_env.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="NaN"):
+        cube_env.step(np.array([0.5, 0.0, np.nan, 0.0, 0.0], np.float32))
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"object": "sphere"}, "object must be one of"),
+        ({"rotation": "45"}, "rotation must be one of"),
+        ({"region": "top"}, "region must be one of"),
+        ({"region": "box:0.1,0.2,0,0.1"}, "not inside the workspace"),
+        ({"region": "box:0.3,0.4"}, "custom box"),
+        ({"distractors": -1}, "distractors must be"),
+    ],
+)
+def test_bad_config_raises_clear_errors(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PandaGraspConfig(**kwargs)
+
+
+def test_out_of_workspace_target_pose_is_rejected(cube_env):
+    with pytest.raises(ValueError, match="outside the workspace"):
+        cube_env.reset(seed=0, options={"target_pose": [0.9, 0.0, 0.0]})
+
+
+@pytest.mark.parametrize("region,check", [
+    ("lower20", lambda x, y: x <= 0.35 + 1e-9),
+    ("left", lambda x, y: y >= 0.0),
+    ("right", lambda x, y: y <= 0.0),
+    ("box:0.5,0.6,0.0,0.1", lambda x, y: 0.5 <= x <= 0.6 and 0.0 <= y <= 0.1),
+])
+def test_spawn_regions(region, check):
+    cfg = PandaGraspConfig(object="rect", rotation="random", region=region)
+    env = PandaGraspEnv(cfg)
+    try:
+        for seed in range(8):
+            _, info = env.reset(seed=seed)
+            x, y, yaw = info["target_pose"]
+            assert check(x, y), (region, x, y)
+            assert -math.pi / 2 <= yaw <= math.pi / 2
+    finally:
+        env.close()
+
+
+def test_distractors_do_not_overlap_the_target_and_are_not_red():
+    env = PandaGraspEnv(PandaGraspConfig(object="rect", rotation="random", distractors=4))
+    try:
+        for seed in range(5):
+            obs, info = env.reset(seed=seed)
+            x, y, _ = info["target_pose"]
+            for dx, dy, _, _ in env._distractor_poses:
+                assert math.hypot(dx - x, dy - y) > 0.05
+            # only the target is red: the red blob is centred on the target
+            row, col = _centroid(red_mask(obs["pixels"]["top"]))
+            er, ec = env.workspace.world_to_pixel(x, y)
+            assert abs(row - er) <= 1.0 and abs(col - ec) <= 1.0
+    finally:
+        env.close()
+
+
+def test_rotation_modes():
+    for rotation, expected in [("none", 0.0), ("90", math.pi / 2)]:
+        env = PandaGraspEnv(PandaGraspConfig(object="rect", rotation=rotation))
+        try:
+            _, info = env.reset(seed=3)
+            assert info["target_pose"][2] == pytest.approx(expected)
+            # a vertical rectangle is taller than wide in the image, a 90-degree one wider than tall
+            rows, cols = np.nonzero(red_mask(env._home_image))
+            tall = np.ptp(rows) > np.ptp(cols)
+            assert tall == (rotation == "none")
+        finally:
+            env.close()
