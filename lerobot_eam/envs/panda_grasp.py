@@ -43,6 +43,17 @@ def yaw_from_quat(quat_wxyz: np.ndarray) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def _make_renderer(model: mujoco.MjModel, size_px: int) -> mujoco.Renderer:
+    try:
+        return mujoco.Renderer(model, size_px, size_px)
+    except mujoco.FatalError as e:
+        raise RuntimeError(
+            f"MuJoCo offscreen rendering failed ({e}). Headless machines need MUJOCO_GL=egl (or osmesa) "
+            f"set before mujoco is first imported; MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r} here. "
+            "Import lerobot_eam before mujoco, or export MUJOCO_GL=egl."
+        ) from e
+
+
 class PandaGraspEnv(gym.Env):
     """Franka Panda grasping one target box among distractors, seen by an aligned top camera.
 
@@ -112,7 +123,7 @@ class PandaGraspEnv(gym.Env):
         )
 
         n = config.image_size
-        self._renderer = mujoco.Renderer(self.model, n, n)
+        self._renderer = _make_renderer(self.model, n)
         self._render_renderer: mujoco.Renderer | None = None
 
         ws = self.workspace
@@ -294,7 +305,7 @@ class PandaGraspEnv(gym.Env):
     def render(self):
         if self._render_renderer is None:
             s = self.config.render_size
-            self._render_renderer = mujoco.Renderer(self.model, s, s)
+            self._render_renderer = _make_renderer(self.model, s)
         self._render_renderer.update_scene(self.data, "overview")
         return self._render_renderer.render().copy()
 

@@ -140,13 +140,13 @@ def _scene_xml(spec: SceneSpec) -> str:
     <!-- No shadows, no multisampling: 20x faster software rendering, images stay crisp. -->
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="{max(spec.render_width_px, ws.width_px, 64)}" offheight="{max(spec.render_height_px, ws.height_px, 64)}"/>
-    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
   </visual>
   <worldbody>
-    <light name="sun" directional="true" pos="0.5 0 3" dir="0 0 -1" diffuse="0.5 0.5 0.5" castshadow="false"/>
+    <light name="sun" directional="true" pos="0.5 0 3" dir="0 0 -1" diffuse="0.4 0.4 0.4" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.25 0.25 0.28 1"/>
     <geom name="table" type="box" pos="{cx} {cy} {TABLE_TOP_Z_M - 0.02}" size="{table_half} {table_half} 0.02"
-          rgba="0.78 0.76 0.72 1" friction="1.0 0.005 0.0001"/>
+          rgba="0.42 0.40 0.37 1" friction="1.0 0.005 0.0001"/>
     <geom name="robot_stand" type="box" pos="0 0 -0.02" size="0.12 0.12 0.02" rgba="0.3 0.3 0.3 1"/>
     <body name="robot_base" pos="0 0 {TABLE_TOP_Z_M}">
       <include file="franka_assets/chain.xml"/>

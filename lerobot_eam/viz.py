@@ -1,0 +1,67 @@
+"""Figures people can read: dataset previews and (issue B) action-map overlays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless; never opens a window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lerobot_eam.workspace import Workspace  # noqa: E402
+
+
+def _to_hwc_uint8(img) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim == 3 and a.shape[0] in (1, 3) and a.shape[-1] not in (1, 3):
+        a = np.transpose(a, (1, 2, 0))
+    if a.dtype != np.uint8:
+        a = np.clip(a * 255.0 if a.max() <= 1.0 else a, 0, 255).astype(np.uint8)
+    return a
+
+
+def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_episodes: int = 4, num_frames: int = 5) -> Path:
+    """Grid: one row per episode, frames evenly spaced over it; frame 0 marks the grasp target."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(repo_id, root=root)
+    info_env = _workspace_from_dataset(ds)
+    hf = ds.hf_dataset.with_format("numpy")
+    ep_idx = np.asarray(hf["episode_index"])
+    n_eps = min(num_episodes, ds.num_episodes)
+    fig, axes = plt.subplots(n_eps, num_frames, figsize=(2.0 * num_frames, 2.1 * n_eps), squeeze=False)
+    for row in range(n_eps):
+        idx = np.nonzero(ep_idx == row)[0]
+        picks = np.linspace(0, len(idx) - 1, num_frames).round().astype(int)
+        for col, k in enumerate(picks):
+            item = ds[int(idx[k])]
+            ax = axes[row, col]
+            ax.imshow(_to_hwc_uint8(item["observation.images.top"].numpy()))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if col == 0:
+                gx, gy = float(item["grasp_target"][0]), float(item["grasp_target"][1])
+                r, c = info_env.world_to_pixel(gx, gy)
+                ax.plot(c, r, "x", color="cyan", markersize=9, mew=2)
+                ax.set_ylabel(f"episode {row}")
+            ax.set_title(f"t={int(item['frame_index'])}", fontsize=8)
+    fig.suptitle(f"{repo_id}: top camera; x = expert grasp target (frame 0)", fontsize=10)
+    fig.tight_layout()
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+def _workspace_from_dataset(ds) -> Workspace:
+    from datasets_gen.generate import read_generation_record
+    from lerobot_eam.envs.configuration import PandaGraspConfig
+
+    record = read_generation_record(Path(ds.root))
+    if record is None:
+        shape = ds.meta.features["observation.images.top"]["shape"]
+        return Workspace(height_px=shape[0], width_px=shape[1])
+    return PandaGraspConfig.from_dict(record["identity"]["env"]).workspace
