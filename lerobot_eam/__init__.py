@@ -18,5 +18,6 @@ if GYM_ID not in registry:
     register(id=GYM_ID, entry_point="lerobot_eam.envs.panda_grasp:PandaGraspEnv", max_episode_steps=45)
 
 from lerobot_eam.envs import lerobot_env  # noqa: E402,F401  (registers env type `eam_panda`)
+from lerobot_eam.policies.eam import configuration_eam  # noqa: E402,F401  (registers policy type `eam`)
 
 __version__ = "0.1.0"

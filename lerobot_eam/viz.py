@@ -65,3 +65,48 @@ def _workspace_from_dataset(ds) -> Workspace:
         shape = ds.meta.features["observation.images.top"]["shape"]
         return Workspace(height_px=shape[0], width_px=shape[1])
     return PandaGraspConfig.from_dict(record["identity"]["env"]).workspace
+
+
+def save_map_overlay(
+    path: str | Path,
+    image,
+    map_logits,
+    workspace: Workspace,
+    decoded_xy: tuple[float, float] | None = None,
+    true_xy: tuple[float, float] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Three panels: the input image, the predicted action map, and the map over the image with the
+    decoded grasp point (cyan x) and, if known, the true object centre (white circle).
+
+    ``map_logits`` is (H, W); it is shown min-max scaled (only its argmax matters).
+    """
+    img = _to_hwc_uint8(image)
+    m = np.asarray(map_logits, dtype=np.float64)
+    m = (m - m.min()) / (np.ptp(m) + 1e-12)
+    fig, axes = plt.subplots(1, 3, figsize=(7.5, 2.8))
+    axes[0].imshow(img)
+    axes[0].set_title("input", fontsize=9)
+    axes[1].imshow(m, cmap="viridis")
+    axes[1].set_title("action map", fontsize=9)
+    axes[2].imshow(img)
+    axes[2].imshow(m, cmap="viridis", alpha=0.55)
+    if decoded_xy is not None:
+        r, c = workspace.world_to_pixel(*decoded_xy)
+        for ax in axes[1:]:
+            ax.plot(c, r, "x", color="cyan", markersize=10, mew=2)
+    if true_xy is not None:
+        r, c = workspace.world_to_pixel(*true_xy)
+        axes[2].plot(c, r, "o", mfc="none", mec="white", markersize=10, mew=1.5)
+    axes[2].set_title("decoded (x)" + (" / true (o)" if true_xy is not None else ""), fontsize=9)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -383,7 +383,7 @@ class GroupPool(EquivariantModule):
         return v.amax(dim=2) if self.mode == "max" else v.mean(dim=2)
 
     def export(self) -> nn.Module:
-        return ChannelBlockPool(self.group.order, self.mode)
+        return ChannelBlockPool(self.group.order, self.mode).eval()
 
     def extra_repr(self) -> str:
         return f"{self.group.name}, mode={self.mode}"
@@ -420,7 +420,7 @@ class FieldReLU(nn.ReLU):
     """Pointwise ReLU: commutes with any permutation of channels and pixels, so exactly equivariant for regular fields."""
 
     def export(self) -> nn.ReLU:
-        return nn.ReLU(inplace=self.inplace)
+        return nn.ReLU(inplace=self.inplace).eval()
 
 
 class FieldMaxPool2d(nn.MaxPool2d):
@@ -438,7 +438,7 @@ class FieldMaxPool2d(nn.MaxPool2d):
         return super().forward(x)
 
     def export(self) -> nn.MaxPool2d:
-        return nn.MaxPool2d(2, 2)
+        return nn.MaxPool2d(2, 2).eval()
 
 
 class FieldUpsample(nn.Upsample):
@@ -452,4 +452,4 @@ class FieldUpsample(nn.Upsample):
         super().__init__(scale_factor=2, mode=mode, align_corners=False if mode == "bilinear" else None)
 
     def export(self) -> nn.Upsample:
-        return nn.Upsample(scale_factor=2, mode=self.mode, align_corners=self.align_corners)
+        return nn.Upsample(scale_factor=2, mode=self.mode, align_corners=self.align_corners).eval()

@@ -150,6 +150,12 @@ class EAMBackbone(nn.Module):
         self.up = FieldUpsample(upsample)
         head = nn.Conv2d(widths[0], 1, kernel_size=1)
         self.head = head if group is None else nn.Sequential(GroupPool(group, group_pool), head)
+        if group is None:
+            # He init like the group convs (torch's default shrinks activations ~2.4x per layer), so
+            # plain and G-CNN backbones start from comparable activation scales.
+            for m in self.modules():
+                if isinstance(m, nn.Conv2d) and m is not head:
+                    nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="relu")
 
     # -- info -------------------------------------------------------------------------------
     @property

@@ -77,6 +77,9 @@ class PandaGraspConfig:
         episode_length: steps before truncation (``max_episode_steps``).
         terminate_on_success: end the episode once the object is lifted and held.
         render_size: side of ``render()`` frames (overview camera), pixels.
+        episode_log: if set, a JSONL file to which every finished episode appends its seed, true
+            target pose, commanded grasp point, ``is_reached`` and ``is_success`` (how the
+            thesis' reach metric gets out of ``lerobot-eval``, which only aggregates success).
     """
 
     object: str = "cube"
@@ -100,6 +103,7 @@ class PandaGraspConfig:
     render_size: int = 256
     success_lift_m: float = 0.05
     success_hold_steps: int = 2
+    episode_log: str | None = None
 
     def __post_init__(self) -> None:
         self.validate()

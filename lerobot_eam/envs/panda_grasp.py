@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 
@@ -218,7 +219,9 @@ class PandaGraspEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._log_episode()
         super().reset(seed=seed)
+        self._reset_seed = seed
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._arm_qpos_idx] = PARK_QPOS
         self.data.qpos[self._finger_qpos_idx] = FINGER_MAX_OPENING_M
@@ -256,6 +259,9 @@ class PandaGraspEnv(gym.Env):
         self._gripper_closed = False
         self._is_reached = False
         self._is_success = False
+        self._ever_success = False
+        self._closed_at_xy: list[float] | None = None
+        self._steps = 0
         self._ik_error_m = 0.0
         self._home_image = self._render_camera("top")
         return self._observation(self._home_image), self._info()
@@ -286,6 +292,7 @@ class PandaGraspEnv(gym.Env):
         if closing_now:
             # Thesis metric: where the TCP is at the moment the gripper is told to close.
             self._is_reached = self._tcp_in_grasp_region()
+            self._closed_at_xy = [round(float(v), 5) for v in self.data.site_xpos[self._tcp_site][:2]]
         n = self.config.physics_substeps
         for i in range(n):
             # Interpolating joint targets over the substeps keeps the servo torques smooth.
@@ -298,6 +305,8 @@ class PandaGraspEnv(gym.Env):
         near_tcp = np.linalg.norm(self.data.xpos[self._target_body] - self.data.site_xpos[self._tcp_site]) < 0.05
         self._held_steps = self._held_steps + 1 if (lifted and near_tcp and self._gripper_closed) else 0
         self._is_success = self._held_steps >= self.config.success_hold_steps
+        self._ever_success = self._ever_success or self._is_success
+        self._steps += 1
         terminated = bool(self._is_success and self.config.terminate_on_success)
         obs = self._observation(self._render_camera("top"))
         return obs, float(self._is_success), terminated, False, self._info()
@@ -309,7 +318,27 @@ class PandaGraspEnv(gym.Env):
         self._render_renderer.update_scene(self.data, "overview")
         return self._render_renderer.render().copy()
 
+    def _log_episode(self) -> None:
+        if not self.config.episode_log or getattr(self, "_steps", 0) == 0:
+            return
+        rec = {
+            "pid": os.getpid(),
+            "seed": self._reset_seed,
+            "target_pose": [round(float(v), 5) for v in self._target_pose],
+            "tcp_xy_at_close": self._closed_at_xy,
+            "is_reached": bool(self._is_reached),
+            "is_success": bool(self._ever_success),
+            "steps": self._steps,
+        }
+        path = os.path.abspath(self.config.episode_log)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        # One short O_APPEND write per episode: safe with several env processes on one file.
+        with open(path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        self._steps = 0
+
     def close(self):
+        self._log_episode()
         for r in (self._renderer, self._render_renderer):
             if r is not None:
                 r.close()

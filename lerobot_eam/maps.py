@@ -1,0 +1,267 @@
+"""Action maps: targets from grasp points, losses, and decoding maps back to grasp points.
+
+This is the one module that builds training targets and decodes predictions; every pixel <->
+world conversion goes through :class:`lerobot_eam.workspace.Workspace` (``pixel_index`` for
+targets, ``pixel_to_world`` for decoding, which also applies the camera-yaw compensation).
+
+Frames and units: maps are ``(H, W)`` / ``(B, 1, H, W)`` over the workspace grid, indexed by pixel
+``(row, col)`` (row 0 at the top, integer = pixel centre); grasp points are base-frame ``(x, y)`` in
+metres.
+
+Target maps (thesis Alg. 1 steps 1-5 and section 7.3), for a target pixel ``(r^, c^)``:
+
+* ``"one_hot"``: 1 at the target pixel, 0 elsewhere.
+* ``"gradient"``: 1 at the target pixel; :data:`NEIGHBOUR_VALUE` (0.75) at its adjacent pixels; every
+  other pixel ``FAR_SCALE * w`` with ``FAR_SCALE = 0.4`` and (Eq. 7.4)
+  ``w = (-L1 - (-L1max)) / (0 - (-L1max)) = 1 - L1 / L1max``, where ``L1`` is the L1 (city-block)
+  distance in pixels to the target and ``L1max`` the largest L1 distance from the target to any
+  pixel of the grid (so the farthest corner gets 0). "Adjacent" defaults to the 8-neighbourhood
+  (the 3x3 block around the target, as adjacency of matrix elements is usually read); the
+  4-neighbourhood (L1 == 1) is available via ``neighbourhood=4``. Values outside the
+  neighbourhood are < 0.4.
+
+Camera yaw: with ``camera_yaw_rad = theta`` the camera (and a map predicted from its image) shows
+the yaw-0 map rotated by ``-theta`` as displayed, i.e. clockwise for positive ``theta``: for
+``theta = pi / 2`` the map is ``torch.rot90(map_yaw0, k=-1, dims=(-2, -1))`` (tested). Decoding with
+that workspace undoes the rotation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .workspace import Workspace
+
+MapKind = Literal["gradient", "one_hot"]
+LossKind = Literal["l1_mse", "softmax_ce"]
+
+PEAK_VALUE = 1.0
+NEIGHBOUR_VALUE = 0.75
+FAR_SCALE = 0.4
+EDGE_TOLERANCE_M = 1e-6
+
+
+# ---------------------------------------------------------------------------------------------
+# targets
+# ---------------------------------------------------------------------------------------------
+def maps_from_pixels(
+    rows: torch.Tensor | Sequence[int],
+    cols: torch.Tensor | Sequence[int],
+    height: int,
+    width: int,
+    kind: MapKind = "gradient",
+    neighbourhood: Literal[4, 8] = 8,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
+    """Target maps for integer target pixels: (B,) rows and cols -> (B, 1, height, width) float32."""
+    if kind not in ("gradient", "one_hot"):
+        raise ValueError(f"map kind must be 'gradient' or 'one_hot', got {kind!r}")
+    if neighbourhood not in (4, 8):
+        raise ValueError(f"neighbourhood must be 4 or 8, got {neighbourhood!r}")
+    r = torch.as_tensor(rows, dtype=torch.long, device=device).reshape(-1)
+    c = torch.as_tensor(cols, dtype=torch.long, device=r.device).reshape(-1)
+    if r.shape != c.shape:
+        raise ValueError(f"rows and cols must have the same length, got {tuple(r.shape)} and {tuple(c.shape)}")
+    if ((r < 0) | (r >= height) | (c < 0) | (c >= width)).any():
+        raise ValueError(f"target pixels must lie in the {height}x{width} grid, got rows {r.tolist()}, cols {c.tolist()}")
+    dr = (torch.arange(height, device=r.device).view(1, height, 1) - r.view(-1, 1, 1)).abs()
+    dc = (torch.arange(width, device=r.device).view(1, 1, width) - c.view(-1, 1, 1)).abs()
+    l1 = dr + dc
+    if kind == "one_hot":
+        return (l1 == 0).to(torch.float32).unsqueeze(1)
+    l1max = torch.maximum(r, height - 1 - r) + torch.maximum(c, width - 1 - c)
+    # clamp: a 1x1 grid has no pixel other than the target.
+    far = FAR_SCALE * (1.0 - l1.double() / l1max.clamp(min=1).double().view(-1, 1, 1))
+    near = torch.maximum(dr, dc) == 1 if neighbourhood == 8 else l1 == 1
+    out = torch.where(near, torch.full_like(far, NEIGHBOUR_VALUE), far)
+    out = torch.where(l1 == 0, torch.full_like(far, PEAK_VALUE), out)
+    return out.to(torch.float32).unsqueeze(1)
+
+
+def one_hot_map(workspace: Workspace, x_m: float, y_m: float) -> np.ndarray:
+    """(H, W) float32 map: 1 at ``workspace.pixel_index(x, y)``, 0 elsewhere (thesis Alg. 1 steps 1-5)."""
+    r, c = workspace.pixel_index(x_m, y_m)
+    return maps_from_pixels([r], [c], workspace.height_px, workspace.width_px, "one_hot")[0, 0].numpy()
+
+
+def gradient_map(workspace: Workspace, x_m: float, y_m: float, neighbourhood: Literal[4, 8] = 8) -> np.ndarray:
+    """(H, W) float32 gradient map for base-frame ``(x, y)`` metres (thesis 7.3, see module docstring)."""
+    r, c = workspace.pixel_index(x_m, y_m)
+    return maps_from_pixels([r], [c], workspace.height_px, workspace.width_px, "gradient", neighbourhood)[0, 0].numpy()
+
+
+def make_target_maps(
+    workspace: Workspace,
+    xy: torch.Tensor | np.ndarray | Sequence[Sequence[float]],
+    kind: MapKind = "gradient",
+    neighbourhood: Literal[4, 8] = 8,
+) -> torch.Tensor:
+    """Batched targets: base-frame grasp points ``xy`` (B, 2) in metres -> (B, 1, H, W) float32 on ``xy``'s device.
+
+    Points at most :data:`EDGE_TOLERANCE_M` outside the rectangle (float32 rounding of edge points)
+    are snapped onto it; farther ones raise :class:`~lerobot_eam.workspace.OutsideWorkspaceError`.
+    """
+    device = xy.device if isinstance(xy, torch.Tensor) else None
+    pts = xy.detach().cpu().double().numpy().copy() if isinstance(xy, torch.Tensor) else np.array(xy, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"xy must have shape (B, 2) (base-frame x, y in metres), got {pts.shape}")
+    # float32 actions at the workspace edge land a few 1e-8 m outside it: snap those back
+    # (anything farther out still raises in Workspace).
+    tol = EDGE_TOLERANCE_M
+    for i, (lo, hi) in enumerate([(workspace.x_min_m, workspace.x_max_m), (workspace.y_min_m, workspace.y_max_m)]):
+        v = pts[:, i]
+        pts[:, i] = np.where((v < lo) & (v >= lo - tol), lo, np.where((v > hi) & (v <= hi + tol), hi, v))
+    # Per point through Workspace.pixel_index so rounding and clamping live in one place only.
+    pix = [workspace.pixel_index(float(x), float(y)) for x, y in pts]
+    rows = [p[0] for p in pix]
+    cols = [p[1] for p in pix]
+    return maps_from_pixels(rows, cols, workspace.height_px, workspace.width_px, kind, neighbourhood, device=device)
+
+
+# ---------------------------------------------------------------------------------------------
+# losses
+# ---------------------------------------------------------------------------------------------
+def eam_loss(
+    pred_logits: torch.Tensor,
+    target: torch.Tensor,
+    kind: LossKind = "l1_mse",
+    activation: Literal["sigmoid", "identity"] = "sigmoid",
+    reduction: Literal["mean", "sum", "none"] = "mean",
+) -> torch.Tensor:
+    """Loss between predicted maps (raw backbone logits) and target maps, both (B, 1, H, W).
+
+    * ``"l1_mse"`` (thesis Eq. 7.7): per sample ``mean|p - t| + mean (p - t)^2`` over pixels, with
+      ``p = sigmoid(logits)`` by default. The thesis regresses map values directly; the sigmoid
+      keeps predictions in (0, 1), the range of the targets, while the backbone stays a raw-logit
+      model shared with ``"softmax_ce"`` (argmax decoding is unaffected: sigmoid is monotone).
+      ``activation="identity"`` regresses the raw output instead.
+    * ``"softmax_ce"``: image-wide softmax over all H*W pixels and cross-entropy with the target
+      normalised to a distribution; with one-hot targets this is Transporter's loss.
+
+    ``reduction``: ``"mean"`` / ``"sum"`` over the batch, or ``"none"`` for (B,) per-sample losses.
+    """
+    if pred_logits.ndim != 4 or pred_logits.shape[1] != 1:
+        raise ValueError(f"pred_logits must be (B, 1, H, W), got {tuple(pred_logits.shape)}")
+    if target.shape != pred_logits.shape:
+        raise ValueError(f"target shape {tuple(target.shape)} != pred_logits shape {tuple(pred_logits.shape)}")
+    if not torch.isfinite(target).all():
+        raise ValueError("target map contains NaN or inf")
+    target = target.to(pred_logits.dtype)
+    if kind == "l1_mse":
+        if activation == "sigmoid":
+            p = torch.sigmoid(pred_logits)
+        elif activation == "identity":
+            p = pred_logits
+        else:
+            raise ValueError(f"activation must be 'sigmoid' or 'identity', got {activation!r}")
+        diff = (p - target).flatten(1)
+        per_sample = diff.abs().mean(1) + diff.pow(2).mean(1)
+    elif kind == "softmax_ce":
+        t = target.flatten(1)
+        if (t < 0).any():
+            raise ValueError("softmax_ce needs non-negative target maps")
+        mass = t.sum(1, keepdim=True)
+        if (mass <= 0).any():
+            raise ValueError("softmax_ce needs target maps with positive total mass")
+        per_sample = -(t / mass * F.log_softmax(pred_logits.flatten(1), dim=1)).sum(1)
+    else:
+        raise ValueError(f"loss kind must be 'l1_mse' or 'softmax_ce', got {kind!r}")
+    if reduction == "mean":
+        return per_sample.mean()
+    if reduction == "sum":
+        return per_sample.sum()
+    if reduction == "none":
+        return per_sample
+    raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# decoding
+# ---------------------------------------------------------------------------------------------
+def _as_batched_maps(maps: torch.Tensor | np.ndarray) -> tuple[torch.Tensor, bool]:
+    m = torch.as_tensor(maps)
+    if m.ndim == 2:
+        m, single = m[None], True
+    elif m.ndim == 4 and m.shape[1] == 1:
+        m, single = m[:, 0], False
+    else:
+        raise ValueError(f"maps must be (H, W) or (B, 1, H, W), got shape {tuple(m.shape)}")
+    if m.shape[0] == 0 or m.shape[1] == 0 or m.shape[2] == 0:
+        raise ValueError(f"maps must be non-empty, got shape {tuple(m.shape)}")
+    if not m.is_floating_point():
+        m = m.float()
+    if torch.isnan(m).any():
+        raise ValueError("cannot decode a map containing NaN")
+    peak = m.flatten(1).amax(1)
+    if not torch.isfinite(peak).all():
+        raise ValueError("cannot decode a map whose maximum is not finite (+inf, or all -inf)")
+    return m, single
+
+
+def decode_pixel(
+    maps: torch.Tensor | np.ndarray, subpixel: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Peak pixel of each map: (H, W) or (B, 1, H, W) -> ``(rows, cols)``, each (B,) (or 0-d for one (H, W) map).
+
+    Without ``subpixel`` the integer argmax (long; first one on ties). With ``subpixel`` (float64) a
+    separable parabola through the peak and its two neighbours along each axis refines it,
+    ``offset = 0.5 * (v[-1] - v[+1]) / (v[-1] - 2 v[0] + v[+1])``, limited to +-0.5 px (the peak's own
+    cell) and 0 on the grid border or where the curvature is not negative; results stay inside
+    ``[-0.5, H - 0.5] x [-0.5, W - 0.5]``. The parabola is exact for log-Gaussian peaks (Gaussian
+    logits) and slightly biased towards the pixel centre for Gaussian-valued ones.
+    """
+    m, single = _as_batched_maps(maps)
+    b, h, w = m.shape
+    flat = m.reshape(b, -1).argmax(1)
+    rows, cols = flat // w, flat % w
+    if subpixel:
+        rows, cols = _refine(m, rows, cols, axis=1), _refine(m, rows, cols, axis=2)
+    if single:
+        return rows[0], cols[0]
+    return rows, cols
+
+
+def _refine(m: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, axis: int) -> torch.Tensor:
+    b, h, w = m.shape
+    size = h if axis == 1 else w
+    idx = rows if axis == 1 else cols
+    lo, hi = (idx - 1).clamp(min=0), (idx + 1).clamp(max=size - 1)
+    bi = torch.arange(b, device=m.device)
+    mm = m.double()
+    if axis == 1:
+        vm, v0, vp = mm[bi, lo, cols], mm[bi, rows, cols], mm[bi, hi, cols]
+    else:
+        vm, v0, vp = mm[bi, rows, lo], mm[bi, rows, cols], mm[bi, rows, hi]
+    curv = vm - 2 * v0 + vp
+    ok = (idx > 0) & (idx < size - 1) & (curv < 0) & torch.isfinite(vm) & torch.isfinite(vp)
+    offset = torch.where(ok, 0.5 * (vm - vp) / torch.where(ok, curv, torch.ones_like(curv)), torch.zeros_like(curv))
+    return idx.double() + offset.clamp(-0.5, 0.5)
+
+
+def decode_map(
+    workspace: Workspace,
+    maps: torch.Tensor | np.ndarray,
+    subpixel: bool = False,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Grasp point of each map in the base frame: (B, 1, H, W) -> (B, 2) ``(x, y)`` metres, (H, W) -> (2,).
+
+    argmax (optionally sub-pixel refined, see :func:`decode_pixel`) -> ``workspace.pixel_to_world``,
+    which applies the camera-yaw compensation. The result is on the maps' device in ``dtype``.
+    Raises ``ValueError`` for NaN maps or maps whose size differs from the workspace grid.
+    """
+    m, single = _as_batched_maps(maps)
+    if tuple(m.shape[1:]) != (workspace.height_px, workspace.width_px):
+        raise ValueError(
+            f"map size {tuple(m.shape[1:])} does not match the workspace grid "
+            f"({workspace.height_px}, {workspace.width_px})"
+        )
+    rows, cols = decode_pixel(m[:, None], subpixel=subpixel)
+    x, y = workspace.pixel_to_world(rows.cpu().double().numpy(), cols.cpu().double().numpy())
+    out = torch.as_tensor(np.stack([x, y], axis=-1), dtype=dtype, device=m.device)
+    return out[0] if single else out

@@ -1,0 +1,1 @@
+"""LeRobot policies of this package (one folder per policy, LeRobot's layout)."""

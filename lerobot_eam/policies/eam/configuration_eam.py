@@ -1,0 +1,176 @@
+"""EAMConfig: the single source of truth of the EAM policy (LeRobot ``--policy.type=eam``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from lerobot_eam.envs.configuration import GraspSchedule
+from lerobot_eam.workspace import Workspace
+
+BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
+MAP_TYPES = ("gradient", "one_hot")
+LOSSES = ("l1_mse", "softmax_ce")
+REPLAN_MODES = ("once", "every_step")
+
+
+@PreTrainedConfig.register_subclass("eam")
+@dataclass
+class EAMConfig(PreTrainedConfig):
+    """Spatially Equivariant Action Maps (thesis ch. 7).
+
+    A fully convolutional backbone maps the top image (``image_key``) to a 1 x H x W action map
+    aligned with it; the argmax pixel is decoded through the workspace mapping to a grasp point
+    (x, y) in the base frame, and the action head plays the expert's hover / descend / close / lift
+    schedule to it.
+
+    Training frames: EAM learns the map from the *unoccluded* view, as in the thesis. The default
+    ``image_key`` is ``observation.images.top_home``, the reset-time top image the env repeats in
+    every frame, and the label ``label_key`` (``grasp_target``) is constant over an episode, so
+    every frame LeRobot samples is a valid (home image, grasp point) pair and all episodes, having
+    the same length, weigh the same. (With the live ``top`` image later frames would show the arm
+    over the object.)
+
+    Args:
+        backbone: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``...), see
+            :func:`lerobot_eam.backbones.make_backbone`.
+        base_width: first-level width (plain: channels; G-CNN: regular fields). ``None``: 16 channels.
+        depth: down-sampling levels; image sides must be divisible by ``2**depth``.
+        map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
+        loss: ``"l1_mse"`` (thesis Eq. 7.7) or ``"softmax_ce"`` (image-wide softmax, Transporter).
+        workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1.
+        subpixel: refine the argmax to sub-pixel precision when decoding.
+        replan: ``"once"`` (decode on the first frame after ``reset()``, the thesis' protocol) or
+            ``"every_step"``.
+        grasp_height_m / grasp_yaw_rad: TCP height and yaw of the grasp (the map gives x, y only).
+        schedule: the hover / descend / close / lift schedule (same as the expert's), at 10 Hz;
+            ``fps`` scales it to the env's control rate.
+        overlay_dir: if set, every decode writes an overlay PNG (input, map, decoded target) there.
+    """
+
+    n_obs_steps: int = 1
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            # The network sees images in [0, 1] (its BatchNorm takes care of scale) and the action
+            # head emits absolute base-frame targets, so nothing is normalized.
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    backbone: str = "unet"
+    base_width: int | None = None
+    depth: int = 3
+    kernel_size: int = 3
+    map_type: str = "gradient"
+    loss: str = "l1_mse"
+    image_key: str = "observation.images.top_home"
+    label_key: str = "grasp_target"
+
+    workspace_x_min_m: float = 0.25
+    workspace_x_max_m: float = 0.75
+    workspace_y_min_m: float = -0.25
+    workspace_y_max_m: float = 0.25
+    camera_yaw_deg: float = 0.0
+
+    subpixel: bool = False
+    replan: str = "once"
+    grasp_height_m: float = 0.02
+    grasp_yaw_rad: float = 0.0
+    schedule: GraspSchedule = field(default_factory=GraspSchedule)
+    fps: int = 10
+    overlay_dir: str | None = None
+    max_overlays: int = 100
+
+    # Thesis 8.1: Adam, lr 1e-3, weight decay 1e-7.
+    optimizer_lr: float = 1e-3
+    optimizer_weight_decay: float = 1e-7
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from lerobot_eam.backbones import from_name
+
+        if self.backbone != "unet":
+            try:
+                from_name(self.backbone)
+            except ValueError as e:
+                raise ValueError(f"policy.backbone must be {BACKBONES_HINT}, got {self.backbone!r}: {e}") from None
+        if self.map_type not in MAP_TYPES:
+            raise ValueError(f"policy.map_type must be one of {MAP_TYPES}, got {self.map_type!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"policy.loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.replan not in REPLAN_MODES:
+            raise ValueError(f"policy.replan must be one of {REPLAN_MODES}, got {self.replan!r}")
+        if self.depth < 1:
+            raise ValueError(f"policy.depth must be >= 1, got {self.depth}")
+        if self.n_obs_steps != 1:
+            raise ValueError(f"EAM predicts from a single image: n_obs_steps must be 1, got {self.n_obs_steps}")
+
+    # -- LeRobot contract ----------------------------------------------------------------------
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        # No action chunks: the label is the grasp point, so LeRobot never decodes extra frames.
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        images = self.image_features
+        if self.image_key not in images:
+            raise ValueError(
+                f"EAM needs the top image {self.image_key!r} among the input features, found "
+                f"{sorted(images) or 'no image features'}; set --policy.image_key to one of them"
+            )
+        shape = tuple(images[self.image_key].shape)
+        if len(shape) != 3 or shape[0] != 3:
+            raise ValueError(f"{self.image_key} must be an RGB image (3, H, W), got shape {shape}")
+        _, h, w = shape
+        k = 2**self.depth
+        if h % k or w % k:
+            raise ValueError(
+                f"{self.image_key} is {h}x{w} px, not divisible by 2**depth = {k}: use another "
+                f"--policy.depth or image size"
+            )
+        if h != w:
+            raise ValueError(f"the action map must be square like the workspace image, got {h}x{w}")
+        action = self.output_features.get(ACTION) if self.output_features else None
+        if action is None or tuple(action.shape) != (5,):
+            got = None if action is None else tuple(action.shape)
+            raise ValueError(f"EAM emits 5-D actions [x, y, z, yaw, gripper]; the dataset's action has shape {got}")
+        state = self.input_features.get(OBS_STATE)
+        if state is not None and state.type is FeatureType.STATE and tuple(state.shape) != (5,):
+            raise ValueError(f"observation.state must be the 5-D TCP state, got shape {tuple(state.shape)}")
+
+    # -- derived -------------------------------------------------------------------------------
+    @property
+    def image_size_px(self) -> int:
+        return int(self.image_features[self.image_key].shape[1])
+
+    def workspace(self, image_size_px: int | None = None) -> Workspace:
+        n = image_size_px or self.image_size_px
+        return Workspace(
+            x_min_m=self.workspace_x_min_m,
+            x_max_m=self.workspace_x_max_m,
+            y_min_m=self.workspace_y_min_m,
+            y_max_m=self.workspace_y_max_m,
+            height_px=n,
+            width_px=n,
+            camera_yaw_rad=math.radians(self.camera_yaw_deg),
+        )
