@@ -68,7 +68,9 @@ def maps_from_pixels(
     if r.shape != c.shape:
         raise ValueError(f"rows and cols must have the same length, got {tuple(r.shape)} and {tuple(c.shape)}")
     if ((r < 0) | (r >= height) | (c < 0) | (c >= width)).any():
-        raise ValueError(f"target pixels must lie in the {height}x{width} grid, got rows {r.tolist()}, cols {c.tolist()}")
+        raise ValueError(
+            f"target pixels must lie in the {height}x{width} grid, got rows {r.tolist()}, cols {c.tolist()}"
+        )
     dr = (torch.arange(height, device=r.device).view(1, height, 1) - r.view(-1, 1, 1)).abs()
     dc = (torch.arange(width, device=r.device).view(1, 1, width) - c.view(-1, 1, 1)).abs()
     l1 = dr + dc
@@ -203,9 +205,7 @@ def _as_batched_maps(maps: torch.Tensor | np.ndarray) -> tuple[torch.Tensor, boo
     return m, single
 
 
-def decode_pixel(
-    maps: torch.Tensor | np.ndarray, subpixel: bool = False
-) -> tuple[torch.Tensor, torch.Tensor]:
+def decode_pixel(maps: torch.Tensor | np.ndarray, subpixel: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Peak pixel of each map: (H, W) or (B, 1, H, W) -> ``(rows, cols)``, each (B,) (or 0-d for one (H, W) map).
 
     Without ``subpixel`` the integer argmax (long; first one on ties). With ``subpixel`` (float64) a

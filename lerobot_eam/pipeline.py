@@ -1,56 +1,217 @@
-"""The README's main job: ``python -m lerobot_eam.pipeline`` (generate demos, preview them).
+"""The README's main job: ``python -m lerobot_eam.pipeline``.
 
-Issue B extends it with training and evaluation; every step is skipped when its output exists.
+Generates a 75-location dataset of vertical rectangles, trains the ``unet`` and ``C8`` EAM
+policies with ``lerobot-train`` (configs/train_eam_*.json), evaluates each with ``lerobot-eval``
+on 100 episodes, and writes ``<out>/report.md`` with a table and overlay images. Every stage is
+skipped when its output already exists, so an interrupted run resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from datasets_gen.generate import GenerationConfig, generate, read_generation_record
 from lerobot_eam.envs.configuration import PandaGraspConfig
-from lerobot_eam.viz import dataset_preview
+from lerobot_eam.viz import dataset_preview, save_map_overlay
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+EVAL_SEED = 1000  # lerobot-eval's default seed: episode i uses seed EVAL_SEED + i
+
+
+def _bin(name: str) -> str:
+    candidate = Path(sys.executable).parent / name
+    return str(candidate) if candidate.exists() else name
+
+
+def run_logged(cmd: list[str], log_path: Path, desc: str) -> float:
+    """Run a LeRobot command, its output to a log file; returns wall seconds. Raises with the log tail."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    print(f"[pipeline] {desc}: {' '.join(cmd)}\n[pipeline]   log: {log_path}", flush=True)
+    t0 = time.time()
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+        _follow_progress(proc, log_path, desc)
+    if proc.returncode != 0:
+        tail = log_path.read_text()[-3000:]
+        raise RuntimeError(f"{desc} failed (exit {proc.returncode}); last lines of {log_path}:\n{tail}")
+    return time.time() - t0
+
+
+def _follow_progress(proc: subprocess.Popen, log_path: Path, desc: str) -> None:
+    """A progress bar fed by the tqdm counters LeRobot writes to the log."""
+    import re
+
+    from tqdm import tqdm
+
+    pattern = re.compile(rb"(\d+)/(\d+) \[")
+    bar = None
+    while proc.poll() is None:
+        time.sleep(1.0)
+        data = log_path.read_bytes()[-4000:]
+        hits = pattern.findall(data)
+        if hits:
+            done, total = (int(v) for v in hits[-1])
+            if bar is None or bar.total != total:
+                if bar is not None:
+                    bar.close()
+                bar = tqdm(total=total, desc=f"  {desc}", leave=False)
+            bar.n = done
+            bar.refresh()
+    if bar is not None:
+        bar.close()
+
+
+def seeded_episodes(log_path: Path) -> list[dict]:
+    """Episode records of lerobot-eval's episodes (auto-reset leftovers have no seed)."""
+    if not log_path.exists():
+        return []
+    recs = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    return sorted((r for r in recs if r["seed"] is not None), key=lambda r: r["seed"])
+
+
+def compose_overlays(eval_dir: Path, episodes: list[dict], workspace, count: int = 4) -> list[Path]:
+    """Redraw the policy's first overlays with the true object centre from the env log."""
+    by_seed = {r["seed"]: r for r in episodes}
+    out = []
+    for i in range(count):
+        npz = eval_dir / "overlays" / f"overlay_{i:04d}.npz"
+        rec = by_seed.get(EVAL_SEED + i)
+        if not npz.exists() or rec is None:
+            break
+        d = np.load(npz)
+        tx, ty, _ = rec["target_pose"]
+        path = eval_dir / f"report_overlay_{i}.png"
+        verdict = "lifted" if rec["is_success"] else ("reached" if rec["is_reached"] else "missed")
+        save_map_overlay(
+            path, d["image"].astype(np.float32), d["map"], workspace, decoded_xy=tuple(d["decoded_xy"]),
+            true_xy=(tx, ty), title=f"episode {i}: {verdict}",
+        )
+        out.append(path)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m lerobot_eam.pipeline", description=__doc__)
-    ap.add_argument("--out", default="outputs/main", help="output directory (datasets, previews, report)")
+    ap.add_argument("--out", default="outputs/main", help="output directory (hub/, train/, eval/, report.md)")
     ap.add_argument("--num-locations", type=int, default=75)
     ap.add_argument("--object", default="rect", choices=["cube", "rect"])
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backbones", nargs="+", default=["unet", "C8"])
+    ap.add_argument("--steps", type=int, default=400, help="training steps per backbone (batch 16)")
+    ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     args = ap.parse_args(argv)
 
-    out = Path(args.out)
-    t0 = time.time()
+    out = Path(args.out).resolve()
+    t_start = time.time()
     repo_id = f"eam/{args.object}_{args.num_locations}"
     root = out / "hub" / repo_id
-    cfg = GenerationConfig(
-        repo_id=repo_id, root=str(root), num_locations=args.num_locations, seed=args.seed, env=PandaGraspConfig(object=args.object)
-    )
+    env_cfg = PandaGraspConfig(object=args.object)
+    cfg = GenerationConfig(repo_id=repo_id, root=str(root), num_locations=args.num_locations, seed=args.seed, env=env_cfg)
     record = read_generation_record(root) if root.exists() else None
+    t0 = time.time()
     if record is None or len(record["episodes"]) < cfg.num_episodes:
-        print(f"[pipeline] generating {cfg.num_episodes} demonstrations -> {root}")
+        print(f"[pipeline] generating {cfg.num_episodes} demonstrations -> {root}", flush=True)
         record = generate(cfg, resume=root.exists())
     else:
-        print(f"[pipeline] dataset {root} complete ({len(record['episodes'])} episodes), reusing it")
+        print(f"[pipeline] dataset {root} is complete ({len(record['episodes'])} episodes), reusing it")
+    gen_s = time.time() - t0
     preview = dataset_preview(root, repo_id, out / "preview.png")
-    report = out / "report.md"
-    report.write_text(
-        "\n".join(
-            [
-                "# lerobot-eam main job",
-                "",
-                f"- dataset: `{repo_id}` at `{root}`: {len(record['episodes'])} episodes, "
-                f"{record['failed_attempts']} failed expert attempts dropped",
-                f"- preview: ![preview]({preview.name})",
-                f"- wall time of this run: {time.time() - t0:.0f} s",
-                "",
+
+    rows = []
+    overlays: dict[str, list[Path]] = {}
+    for bb in args.backbones:
+        tag = bb.lower()
+        train_dir = out / "train" / f"eam_{tag}"
+        ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
+        config_path = REPO_ROOT / "configs" / f"train_eam_{tag}.json"
+        train_s = None
+        if not (ckpt / "model.safetensors").exists():
+            if train_dir.exists():
+                import shutil
+
+                shutil.rmtree(train_dir)  # an unfinished run: lerobot-train refuses an existing dir
+            cmd = [_bin("lerobot-train")]
+            cmd += [f"--config_path={config_path}"] if config_path.exists() else ["--policy.type=eam", f"--policy.backbone={bb}"]
+            cmd += [
+                f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--output_dir={train_dir}",
+                f"--steps={args.steps}", f"--save_freq={args.steps}", "--policy.push_to_hub=false", "--wandb.enable=false",
+                "--policy.device=cpu", f"--job_name=eam_{tag}",
             ]
+            train_s = run_logged(cmd, out / "logs" / f"train_{tag}.log", f"train {bb}")
+        eval_dir = out / "eval" / f"eam_{tag}"
+        info_path = eval_dir / "eval_info.json"
+        eval_s = None
+        if not info_path.exists():
+            if eval_dir.exists():
+                import shutil
+
+                shutil.rmtree(eval_dir)
+            cmd = [
+                _bin("lerobot-eval"), f"--policy.path={ckpt}", "--env.type=eam_panda", f"--env.object={args.object}",
+                f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=2", f"--output_dir={eval_dir}",
+                f"--env.episode_log={eval_dir / 'episodes.jsonl'}", f"--policy.overlay_dir={eval_dir / 'overlays'}",
+                f"--seed={EVAL_SEED}",
+            ]
+            eval_s = run_logged(cmd, out / "logs" / f"eval_{tag}.log", f"eval {bb}")
+        info = json.loads(info_path.read_text())
+        episodes = seeded_episodes(eval_dir / "episodes.jsonl")
+        n = len(episodes)
+        reached = sum(r["is_reached"] for r in episodes)
+        lifted = sum(r["is_success"] for r in episodes)
+        rows.append({
+            "backbone": bb,
+            "pc_success_lerobot": info["overall"]["pc_success"],
+            "n": n,
+            "is_success_pct": 100.0 * lifted / max(n, 1),
+            "is_reached_pct": 100.0 * reached / max(n, 1),
+            "train_s": train_s,
+            "eval_s": eval_s,
+        })
+        overlays[bb] = compose_overlays(eval_dir, episodes, env_cfg.workspace)
+        (eval_dir / "summary.json").write_text(json.dumps(rows[-1], indent=1))
+
+    total_s = time.time() - t_start
+    lines = [
+        "# lerobot-eam main job",
+        "",
+        f"Machine: {platform.node()} ({platform.machine()}, {os.cpu_count()} cores, CPU only). "
+        f"Command: `bash scripts/main.sh` (`python -m lerobot_eam.pipeline --out {args.out}`).",
+        "",
+        f"- dataset `{repo_id}`: {len(record['episodes'])} episodes of {args.object}s, "
+        f"{record['failed_attempts']} failed expert attempts dropped"
+        + (f", generated in {gen_s:.0f} s" if gen_s > 1 else " (reused)"),
+        f"- training: `lerobot-train`, {args.steps} steps of batch 16 per backbone; evaluation: `lerobot-eval`, "
+        f"{args.eval_episodes} episodes (seeds {EVAL_SEED}..{EVAL_SEED + args.eval_episodes - 1}, positions not in the dataset)",
+        "",
+        "| backbone | is_success (lift) | is_reached (thesis metric) | lerobot pc_success | train s | eval s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        fmt = lambda v: "reused" if v is None else f"{v:.0f}"  # noqa: E731
+        lines.append(
+            f"| {r['backbone']} | {r['is_success_pct']:.0f}% ({r['n']} ep) | {r['is_reached_pct']:.0f}% | "
+            f"{r['pc_success_lerobot']:.0f}% | {fmt(r['train_s'])} | {fmt(r['eval_s'])} |"
         )
-    )
-    print(f"[pipeline] wrote {report} and {preview}")
+    lines += ["", f"Wall time of this run: {total_s:.0f} s.", "", f"![dataset preview]({preview.relative_to(out)})", ""]
+    for bb, paths in overlays.items():
+        lines.append(f"Overlays, {bb} (input, action map, decoded x / true o):")
+        lines.append("")
+        lines += [f"![{bb} {i}]({p.relative_to(out)})" for i, p in enumerate(paths)]
+        lines.append("")
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    print("\n".join(lines[8 : 10 + len(rows)]))
+    print(f"[pipeline] wrote {report} ({total_s:.0f} s)")
     return 0
 
 

@@ -401,7 +401,9 @@ def _analytic_image(batch: int, n: int, seed: int, angle: float, fmax: float = 0
     u, v = col, -row  # u right, v up: positive angles counter-clockwise as displayed
     c, s = math.cos(angle), math.sin(angle)
     u, v = c * u + s * v, -s * u + c * v  # image rotated by +angle: sample at R(-angle) p
-    img = torch.cos(k[..., 0, None, None] * u + k[..., 1, None, None] * v + phase[..., None, None]).sum(2) / math.sqrt(nf)
+    img = torch.cos(k[..., 0, None, None] * u + k[..., 1, None, None] * v + phase[..., None, None]).sum(2) / math.sqrt(
+        nf
+    )
     return img * ((radius - torch.sqrt(u**2 + v**2)) / 3).clamp(0, 1)
 
 
@@ -437,14 +439,22 @@ def test_rotation_helpers_agree():
 
 
 def test_c8_backbone_exact_at_90_degrees():
-    net = make_backbone("C8")
-    _train_steps(net, size=64)
+    net = make_backbone("C8")  # default depth 3
+    _train_steps(net)
     g = from_name("C8")
-    x = torch.randn(2, 3, 64, 64)
+    x = torch.randn(2, 3, 32, 32)
     for mode in [True, False]:
         net.train(mode)
         with torch.no_grad():
             _check_equivariant(net, g, x, in_regular=False, out_regular=False)
+
+
+def _mean_rotation_error(build, angle: float = math.pi / 4, seeds: int = 8) -> float:
+    errs = []
+    for s in range(seeds):
+        torch.manual_seed(1000 + s)  # each network from its own fixed seed: deterministic measurement
+        errs.append(rotation_error(build(), angle, s))
+    return sum(errs) / len(errs)
 
 
 def test_c8_layers_nearly_equivariant_at_45_degrees():
@@ -455,18 +465,32 @@ def test_c8_layers_nearly_equivariant_at_45_degrees():
         return nn.Sequential(LiftingConv(3, 2, g), FieldReLU(), GroupConv(2, 2, g), GroupPool(g), nn.Conv2d(2, 1, 1))
 
     def plain_stack():
-        return nn.Sequential(nn.Conv2d(3, 16, 3, padding=1), nn.ReLU(), nn.Conv2d(16, 16, 3, padding=1), nn.Conv2d(16, 1, 1))
+        return nn.Sequential(
+            nn.Conv2d(3, 16, 3, padding=1), nn.ReLU(), nn.Conv2d(16, 16, 3, padding=1), nn.Conv2d(16, 1, 1)
+        )
 
-    c8 = sum(rotation_error(c8_stack(), math.pi / 4, s) for s in range(4)) / 4
-    plain = sum(rotation_error(plain_stack(), math.pi / 4, s) for s in range(4)) / 4
+    c8, plain = _mean_rotation_error(c8_stack, seeds=4), _mean_rotation_error(plain_stack, seeds=4)
     assert c8 < 0.1 and c8 < 0.25 * plain, (c8, plain)
 
 
 def test_c8_backbone_more_equivariant_at_45_degrees_than_plain_unet():
-    """Depth-2 backbones at init, same channels. (At depth 3 the gap narrows; see the module report.)"""
-    c8 = sum(rotation_error(make_backbone("C8", depth=2), math.pi / 4, s) for s in range(4)) / 4
-    plain = sum(rotation_error(make_backbone("unet", depth=2), math.pi / 4, s) for s in range(4)) / 4
+    """Depth-2 backbones at init with the same channels: C8 about 0.4x the plain UNet's 45-degree error.
+
+    Measured (8 seeds, 64x64): C8 0.27, plain 0.65 at depth 2; at depth 3 the gap mostly closes
+    (C8 0.70, plain 0.79) because errors accumulate through ReLUs and the coarse 8x8 level.
+    """
+    c8 = _mean_rotation_error(lambda: make_backbone("C8", depth=2))
+    plain = _mean_rotation_error(lambda: make_backbone("unet", depth=2))
     assert c8 < 0.6 * plain, (c8, plain)
-    # and at 90 degrees the same measurement is at the resampling floor for C8 only
-    c8_90 = rotation_error(make_backbone("C8", depth=2), math.pi / 2, 0)
-    assert c8_90 < 1e-3, c8_90
+    # at 90 degrees the same measurement is at the resampling floor for C8 only
+    torch.manual_seed(0)
+    assert rotation_error(make_backbone("C8", depth=2), math.pi / 2, 0) < 1e-3
+
+
+def test_layers_accept_non_contiguous_inputs():
+    g = from_name("D4")
+    x = torch.randn(2, 2 * g.order, 8, 8).transpose(-1, -2)
+    assert not x.is_contiguous()
+    for layer in [GroupPool(g), GroupBatchNorm(2, g), GroupConv(2, 1, g)]:
+        assert torch.allclose(layer(x), layer(x.contiguous()))
+    assert torch.equal(g.transform_regular(x, 3), g.transform_regular(x.contiguous(), 3))

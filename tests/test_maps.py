@@ -45,7 +45,9 @@ def test_every_pixel_round_trips(ws, kind):
         maps = make_target_maps(ws, xy[chunk], kind=kind)
         assert maps.shape == (len(chunk), 1, ws.height_px, ws.width_px) and maps.dtype == torch.float32
         r, c = decode_pixel(maps)
-        assert torch.equal(r, torch.as_tensor(rows[chunk.numpy()])) and torch.equal(c, torch.as_tensor(cols[chunk.numpy()]))
+        assert torch.equal(r, torch.as_tensor(rows[chunk.numpy()])) and torch.equal(
+            c, torch.as_tensor(cols[chunk.numpy()])
+        )
         back = decode_map(ws, maps, dtype=torch.float64)
         assert torch.allclose(back, xy[chunk], atol=1e-9)
 
@@ -53,7 +55,13 @@ def test_every_pixel_round_trips(ws, kind):
 @pytest.mark.parametrize("kind", ["one_hot", "gradient"])
 def test_single_map_functions_match_batched(kind):
     fn = one_hot_map if kind == "one_hot" else gradient_map
-    for ws, x, y in [(WS, 0.5, 0.0), (WS, 0.26, 0.24), (WS, 0.74, -0.249), (WS_RECT, 0.6123, 0.0311), (WS_RECT, 0.3, 0.3)]:
+    for ws, x, y in [
+        (WS, 0.5, 0.0),
+        (WS, 0.26, 0.24),
+        (WS, 0.74, -0.249),
+        (WS_RECT, 0.6123, 0.0311),
+        (WS_RECT, 0.3, 0.3),
+    ]:
         single = fn(ws, x, y)
         batched = make_target_maps(ws, torch.tensor([[x, y]]), kind=kind)[0, 0].numpy()
         assert isinstance(single, np.ndarray) and single.shape == (ws.height_px, ws.width_px)

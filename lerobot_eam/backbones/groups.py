@@ -136,7 +136,9 @@ class Group:
         el = self.element(g) if isinstance(g, int) else g
         q, residual = self.split_rotation(el)
         if residual:
-            raise ValueError(f"{el} of {self.name} rotates by {math.degrees(self.angle_rad(el)):.1f} deg, not a grid operation")
+            raise ValueError(
+                f"{el} of {self.name} rotates by {math.degrees(self.angle_rad(el)):.1f} deg, not a grid operation"
+            )
         if el[1]:
             x = torch.flip(x, dims=(-1,))
         return torch.rot90(x, q, dims=(-2, -1)) if q % 4 else x
@@ -147,7 +149,7 @@ class Group:
         if c % self.order:
             raise ValueError(f"{c} channels are not a whole number of {self.name} regular fields (|G| = {self.order})")
         perm = self.regular_permutation(g).to(x.device)
-        x = x.view(b, c // self.order, self.order, h, w)[:, :, perm].reshape(b, c, h, w)
+        x = x.reshape(b, c // self.order, self.order, h, w)[:, :, perm].reshape(b, c, h, w)
         return self.transform_image(x, g)
 
     # -- misc -------------------------------------------------------------------------------

@@ -16,8 +16,8 @@ spatially to the field's base filter (and, for group convs, to its group axis), 
   square inputs with 'same' zero padding.
 * Other groups (C8's 45 degrees, C3, C6, ...) use a *steerable* basis: each filter is a linear
   combination of Gaussian rings times circular harmonics, ``exp(-(|p| - rho)^2 / 2 sigma^2) *
-  {cos, sin}(m phi)`` inside the disk ``|p| <= (k-1)/2 + 0.5``, ``rho = 0..(k-1)/2``,
-  ``m <= rho + 1`` (``m = 0`` only at the centre). A rotated filter is the same continuous
+  {cos, sin}(m phi)`` inside the disk ``|p| <= (k-1)/2 + 0.5``, ``rho = 0..(k-1)/2`` px,
+  ``sigma = 0.6`` px, ``m <= rho + 1`` (``m = 0`` only at the centre): 6 functions for 3x3, 13 for 5x5. A rotated filter is the same continuous
   function evaluated at rotated coordinates, so any angle is computed analytically rather than
   by interpolating taps; the band limit keeps the sampled functions close to their continuous
   versions, which is what makes the 45-degree rotation meaningful on a 3x3 grid. This was chosen
@@ -28,7 +28,10 @@ spatially to the field's base filter (and, for group convs, to its group axis), 
   basis rotated analytically by the residual only; hence C8's 90-degree rotations are exactly
   equivariant and only the 45-degree ones are approximate (the input's own rotation is not a grid
   operation anyway). Mirrors in D_n with n not in {1, 2, 4} are evaluated analytically as well
-  (equal to the grid flip up to float64 rounding).
+  (equal to the grid flip up to float64 rounding). Measured on band-limited 64x64 disk images (8 seeds): a
+  C8 lifting conv alone has 1.3% relative 45-degree error, lift + ReLU + group conv 3.1%, plain
+  convs with the same channels 23%; every further ReLU adds frequencies that a 3x3 grid cannot rotate, so the error
+  of deep stacks grows (see :mod:`lerobot_eam.backbones.unet`).
 
 Exactness of the other layers under rotations by multiples of 90 degrees and mirrors:
 
@@ -192,7 +195,9 @@ class _GroupConvBase(EquivariantModule):
         super().__init__()
         _check_kernel_size(kernel_size)
         if in_channels < 1 or out_fields < 1:
-            raise ValueError(f"need at least one input channel/field and one output field, got {in_channels}, {out_fields}")
+            raise ValueError(
+                f"need at least one input channel/field and one output field, got {in_channels}, {out_fields}"
+            )
         self.group = group
         self.kernel_size = kernel_size
         self.out_fields = out_fields
@@ -265,7 +270,9 @@ class LiftingConv(_GroupConvBase):
         bias: bool = True,
         basis: FilterBasis = "auto",
     ) -> None:
-        super().__init__(in_channels, out_fields, group, kernel_size, bias, basis, (out_fields, in_channels), in_channels)
+        super().__init__(
+            in_channels, out_fields, group, kernel_size, bias, basis, (out_fields, in_channels), in_channels
+        )
         self.in_channels = in_channels
 
     @property
@@ -308,7 +315,14 @@ class GroupConv(_GroupConvBase):
         basis: FilterBasis = "auto",
     ) -> None:
         super().__init__(
-            in_fields, out_fields, group, kernel_size, bias, basis, (out_fields, in_fields, group.order), in_fields * group.order
+            in_fields,
+            out_fields,
+            group,
+            kernel_size,
+            bias,
+            basis,
+            (out_fields, in_fields, group.order),
+            in_fields * group.order,
         )
         self.in_fields = in_fields
 
@@ -345,7 +359,7 @@ class GroupBatchNorm(EquivariantModule):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = _check_regular(x, self.fields, self.group, type(self).__name__)
-        return self.bn(x.view(b, self.fields, self.group.order, h, w)).view(b, c, h, w)
+        return self.bn(x.reshape(b, self.fields, self.group.order, h, w)).view(b, c, h, w)
 
     def export(self) -> nn.BatchNorm2d:
         n = self.group.order
@@ -379,7 +393,7 @@ class GroupPool(EquivariantModule):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = _check_regular(x, None, self.group, type(self).__name__)
-        v = x.view(b, c // self.group.order, self.group.order, h, w)
+        v = x.reshape(b, c // self.group.order, self.group.order, h, w)
         return v.amax(dim=2) if self.mode == "max" else v.mean(dim=2)
 
     def export(self) -> nn.Module:
@@ -399,7 +413,7 @@ class ChannelBlockPool(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = x.shape
-        v = x.view(b, c // self.block, self.block, h, w)
+        v = x.reshape(b, c // self.block, self.block, h, w)
         return v.amax(dim=2) if self.mode == "max" else v.mean(dim=2)
 
 

@@ -20,6 +20,12 @@ and compute per layer, while a G-CNN has about |G| times fewer parameters (weigh
 Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot_eam.maps`).
 Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors hold on any
 size. H and W must be divisible by ``2**depth``.
+
+Non-grid angles (C8's 45 degrees) are only approximate, and the approximation degrades with depth:
+on 64x64 band-limited disk images at init (8 seeds, see ``tests/test_backbones.py``) the relative
+45-degree error is C8 0.27 vs plain 0.65 at depth 2, but C8 0.70 vs plain 0.79 at depth 3: each
+ReLU adds frequencies the 3x3 grid cannot rotate, and the 8x8 bottleneck is coarse. Plain convs use
+He initialisation like the group convs, so both start from comparable activation scales.
 """
 
 from __future__ import annotations
@@ -60,7 +66,9 @@ def _parse_name(name: str) -> Group | None:
     try:
         return from_name(name)
     except ValueError as e:
-        raise ValueError(f"unknown backbone {name!r}: expected 'unet' or a group name such as 'C4', 'C8', 'D4' ({e})") from None
+        raise ValueError(
+            f"unknown backbone {name!r}: expected 'unet' or a group name such as 'C4', 'C8', 'D4' ({e})"
+        ) from None
 
 
 def count_parameters(module: nn.Module) -> int:
@@ -183,7 +191,9 @@ class EAMBackbone(nn.Module):
             raise ValueError(f"{self.name} backbone expects a 4-D (B, C, H, W) tensor, got shape {shape}")
         _, c, h, w = x.shape
         if c != self.in_channels:
-            raise ValueError(f"{self.name} backbone expects {self.in_channels} input channels, got {c} (shape {tuple(x.shape)})")
+            raise ValueError(
+                f"{self.name} backbone expects {self.in_channels} input channels, got {c} (shape {tuple(x.shape)})"
+            )
         if h % self.divisor or w % self.divisor:
             raise ValueError(
                 f"{self.name} backbone with depth {self.depth} needs H and W divisible by 2**{self.depth} = "

@@ -148,11 +148,14 @@ class EAMPolicy(PreTrainedPolicy):
         for b in range(images.shape[0]):
             if self._overlays_written >= self.config.max_overlays:
                 return
-            save_map_overlay(
-                out / f"overlay_{self._overlays_written:04d}.png",
-                images[b].cpu(),
-                logits[b, 0].cpu(),
-                self.workspace,
-                decoded_xy=tuple(float(v) for v in xy[b]),
+            stem = out / f"overlay_{self._overlays_written:04d}"
+            decoded = tuple(float(v) for v in xy[b])
+            save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b, 0].cpu(), self.workspace, decoded_xy=decoded)
+            # The raw arrays, so a report can redraw the overlay with the true object from the env's log.
+            np.savez_compressed(
+                stem.with_suffix(".npz"),
+                image=images[b].cpu().numpy().astype(np.float16),
+                map=logits[b, 0].cpu().numpy().astype(np.float32),
+                decoded_xy=np.asarray(decoded, dtype=np.float64),
             )
             self._overlays_written += 1

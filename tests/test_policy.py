@@ -1,0 +1,194 @@
+"""EAMPolicy: LeRobot contract, clear errors, action head, identical actions after reload."""
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+import lerobot_eam  # noqa: F401  (registers `eam`)
+from lerobot_eam.envs.configuration import GraspSchedule
+from lerobot_eam.envs.schedule import schedule_action
+from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
+from lerobot_eam.policies.eam.processor_eam import make_eam_pre_post_processors
+
+IMG = "observation.images.top_home"
+
+
+def make_config(size=64, **kw):
+    return EAMConfig(
+        device="cpu",
+        input_features={
+            IMG: PolicyFeature(FeatureType.VISUAL, (3, size, size)),
+            "observation.images.top": PolicyFeature(FeatureType.VISUAL, (3, size, size)),
+            "observation.state": PolicyFeature(FeatureType.STATE, (5,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (5,))},
+        **kw,
+    )
+
+
+def scene_batch(b=2, size=64, seed=0):
+    """Grey images with a red 3x8-px bar; its centre is the label."""
+    g = torch.Generator().manual_seed(seed)
+    imgs = torch.full((b, 3, size, size), 0.55)
+    labels = []
+    from lerobot_eam.workspace import Workspace
+
+    ws = Workspace(height_px=size, width_px=size)
+    for i in range(b):
+        r = int(torch.randint(8, size - 8, (1,), generator=g))
+        c = int(torch.randint(4, size - 4, (1,), generator=g))
+        imgs[i, :, r - 4 : r + 4, c - 1 : c + 2] = torch.tensor([0.9, 0.1, 0.1])[:, None, None]
+        x, y = ws.pixel_to_world(r - 0.5, float(c))
+        labels.append([x, y, 0.02, 0.0])
+    return {IMG: imgs, "observation.images.top": imgs.clone(), "observation.state": torch.zeros(b, 5),
+            "grasp_target": torch.tensor(labels, dtype=torch.float32)}
+
+
+@pytest.mark.parametrize("backbone", ["unet", "C8", "D4"])
+def test_forward_gives_a_finite_loss_and_gradients(backbone):
+    policy = EAMPolicy(make_config(backbone=backbone))
+    loss, info = policy.forward(scene_batch())
+    assert torch.isfinite(loss) and loss.ndim == 0
+    loss.backward()
+    assert all(p.grad is not None for p in policy.parameters() if p.requires_grad)
+    assert set(info) >= {"decode_error_mm", "within_1cm"}
+
+
+def test_training_brings_the_decoded_point_to_the_label():
+    torch.manual_seed(0)
+    policy = EAMPolicy(make_config(size=32, depth=2, backbone="unet", loss="softmax_ce", map_type="one_hot"))
+    opt = torch.optim.Adam(policy.parameters(), 3e-3)
+    batch = scene_batch(b=8, size=32, seed=1)
+    for _ in range(150):
+        loss, info = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert info["decode_error_mm"] < 16.0  # within one 15.6 mm pixel of a 32 px map on the training set
+
+
+def test_action_head_plays_the_expert_schedule_to_the_decoded_point():
+    policy = EAMPolicy(make_config()).eval()
+    batch = scene_batch()
+    policy.reset()
+    xy = policy.decode(batch)
+    sched = GraspSchedule()
+    actions = [policy.select_action(batch) for _ in range(sched.total_steps)]
+    for t, a in enumerate(actions):
+        assert a.shape == (2, 5)
+        for b in range(2):
+            grasp = np.array([*xy[b].tolist(), policy.config.grasp_height_m, 0.0], np.float32)
+            np.testing.assert_allclose(a[b].numpy(), schedule_action(sched, t, grasp), atol=1e-6)
+
+
+def test_replan_once_keeps_the_first_decode_and_every_step_follows_the_image():
+    once = EAMPolicy(make_config()).eval()
+    every = EAMPolicy(make_config(replan="every_step")).eval()
+    every.load_state_dict(once.state_dict())
+    first, other = scene_batch(seed=0), scene_batch(seed=5)
+    for p in (once, every):
+        p.reset()
+        p.select_action(first)
+    a_once = once.select_action(other)
+    a_every = every.select_action(other)
+    once.reset()
+    expected_once = once.select_action(first)
+    every.reset()
+    expected_every = every.select_action(other)
+    torch.testing.assert_close(a_once[:, :2], expected_once[:, :2])
+    torch.testing.assert_close(a_every[:, :2], expected_every[:, :2])
+    assert not torch.allclose(a_once[:, :2], a_every[:, :2])
+
+
+@pytest.mark.parametrize("backbone", ["unet", "C8"])
+def test_save_and_reload_give_identical_actions(tmp_path, backbone):
+    policy = EAMPolicy(make_config(backbone=backbone))
+    opt = torch.optim.Adam(policy.parameters(), 1e-3)
+    for _ in range(3):  # move BN statistics and weights away from their init
+        loss, _ = policy.forward(scene_batch(b=4, seed=2))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    reloaded = EAMPolicy.from_pretrained(tmp_path).eval()
+    batch = scene_batch(seed=9)
+    torch.testing.assert_close(policy.predict_map(batch[IMG]), reloaded.predict_map(batch[IMG]), rtol=0, atol=1e-6)
+    policy.reset()
+    reloaded.reset()
+    for _ in range(5):
+        torch.testing.assert_close(policy.select_action(batch), reloaded.select_action(batch), rtol=0, atol=0)
+
+
+def test_eval_uses_the_exported_network_with_the_same_output():
+    policy = EAMPolicy(make_config(backbone="C8"))
+    x = scene_batch()[IMG]
+    policy.eval()
+    exported = policy.predict_map(x)
+    assert policy._exported is not None
+    reference = policy.backbone.eval()(x)
+    torch.testing.assert_close(exported, reference, rtol=1e-5, atol=1e-5)
+    policy.train()
+    assert policy._exported is None
+
+
+def test_bad_images_raise_clear_errors():
+    policy = EAMPolicy(make_config()).eval()
+    with pytest.raises(ValueError, match="trained on 64x64"):
+        policy.predict_map(torch.zeros(1, 3, 32, 32))
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+        policy.predict_map(torch.zeros(1, 4, 64, 64))
+    bad = torch.zeros(1, 3, 64, 64)
+    bad[0, 0, 3, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        policy.predict_map(bad)
+    with pytest.raises(KeyError, match="grasp_target"):
+        b = scene_batch()
+        del b["grasp_target"]
+        policy.forward(b)
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"backbone": "C5x"}, "policy.backbone must be"),
+        ({"map_type": "gauss"}, "policy.map_type"),
+        ({"loss": "bce"}, "policy.loss"),
+        ({"replan": "sometimes"}, "policy.replan"),
+    ],
+)
+def test_bad_config_values_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_config(**kwargs)
+
+
+def test_config_validates_dataset_features():
+    cfg = make_config()
+    cfg.input_features = {"observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 64, 64))}
+    with pytest.raises(ValueError, match="needs the top image 'observation.images.top_home'.*wrist"):
+        cfg.validate_features()
+    cfg = make_config(size=60)
+    with pytest.raises(ValueError, match="not divisible by 2\\*\\*depth = 8"):
+        cfg.validate_features()
+    cfg = make_config()
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+    with pytest.raises(ValueError, match="5-D actions"):
+        cfg.validate_features()
+
+
+def test_preprocessor_carries_the_label_through():
+    cfg = make_config()
+    pre, post = make_eam_pre_post_processors(cfg)
+    batch = scene_batch()
+    out = pre(batch)
+    torch.testing.assert_close(out["grasp_target"], batch["grasp_target"])
+    torch.testing.assert_close(out[IMG], batch[IMG])  # identity normalization
+    act = torch.tensor([[0.5, 0.0, 0.1, 0.0, 1.0]])
+    torch.testing.assert_close(post(act), act)
+
+
+def test_optimizer_preset_is_the_thesis_adam():
+    opt = make_config().get_optimizer_preset()
+    assert opt.lr == 1e-3 and opt.weight_decay == 1e-7
