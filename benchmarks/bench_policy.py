@@ -1,0 +1,116 @@
+"""EAM backbones on this CPU: parameters, training step time and select_action latency.
+
+    python benchmarks/bench_policy.py [--rounds 5]
+
+For unet, C4, D4, C8 (training copy) and C8 exported (plain convs, what eval runs): parameters,
+median training step (batch 16, 64x64, forward + backward + Adam) and median ``select_action``
+latency (batch 1, decode included), timed round-robin in one run (the machine has slow phases of
+minutes, so each round times every config once), with ratios to unet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+import lerobot_eam  # noqa: F401
+from lerobot_eam.backbones import count_parameters
+from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
+
+IMG = "observation.images.top_home"
+
+
+def make_policy(backbone: str) -> EAMPolicy:
+    cfg = EAMConfig(
+        device="cpu",
+        backbone=backbone,
+        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)), "observation.state": PolicyFeature(FeatureType.STATE, (5,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (5,))},
+    )
+    return EAMPolicy(cfg)
+
+
+def train_step(policy: EAMPolicy, opt, batch) -> float:
+    policy.train()
+    t0 = time.perf_counter()
+    loss, _ = policy.forward(batch)
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return time.perf_counter() - t0
+
+
+def prepare_eval(policy: EAMPolicy, exported: bool) -> None:
+    policy.eval()  # clears the cached export
+    if not exported:
+        # The training copy: group filters expanded on every call (what eval would cost without export()).
+        policy._exported = policy.backbone
+
+
+def select_latency(policy: EAMPolicy, obs) -> float:
+    policy.reset()  # decode on every call (replan="once" decodes on the first step of an episode)
+    t0 = time.perf_counter()
+    policy.select_action(obs)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--latency-calls", type=int, default=20, help="select_action calls per round and config")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    # (row name, backbone, eval through export(), report the training step on this row)
+    configs = [
+        ("unet", "unet", True, True),
+        ("C4", "C4", False, True),
+        ("D4", "D4", False, True),
+        ("C8", "C8", False, True),
+        ("C8 exported", "C8", True, False),
+    ]
+    policies = {bb: make_policy(bb) for bb in ("unet", "C4", "D4", "C8")}
+    opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
+    g = torch.Generator().manual_seed(0)
+    batch = {IMG: torch.rand(16, 3, 64, 64, generator=g), "grasp_target": torch.tensor([[0.5, 0.0, 0.02, 0.0]] * 16)}
+    obs = {IMG: torch.rand(1, 3, 64, 64, generator=g), "observation.state": torch.zeros(1, 5)}
+    train_t = {bb: [] for bb in policies}
+    lat_t = {name: [] for name, *_ in configs}
+    for bb, p in policies.items():  # warm-up
+        train_step(p, opts[bb], batch)
+        prepare_eval(p, exported=True)
+        select_latency(p, obs)
+    for _ in range(args.rounds):
+        for bb, p in policies.items():
+            train_t[bb].append(train_step(p, opts[bb], batch))
+        for name, bb, exported, _ in configs:
+            p = policies[bb]
+            prepare_eval(p, exported)
+            select_latency(p, obs)  # builds the export outside the timing
+            lat_t[name].extend(select_latency(p, obs) for _ in range(args.latency_calls))
+    med_train = {bb: float(np.median(v)) for bb, v in train_t.items()}
+    med_lat = {k: float(np.median(v)) for k, v in lat_t.items()}
+    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads; {args.rounds} rounds")
+    print("| backbone | channels (level 1) | trainable params | params exported | train step b16 (s) | ratio | select_action b1 (ms) | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, bb, exported, train_row in configs:
+        p = policies[bb]
+        params = count_parameters(p.backbone)
+        exp_params = count_parameters(p.backbone.export())
+        tr = med_train[bb]
+        lat = med_lat[name]
+        tr_cell = f"{tr:.3f}" if train_row else "(as C8)"
+        tr_ratio = f"{tr / med_train['unet']:.2f}" if train_row else ""
+        print(f"| {name} | {p.backbone.channels[0] if hasattr(p.backbone, 'channels') else ''} | {params:,} | {exp_params:,} | "
+              f"{tr_cell} | {tr_ratio} | {lat * 1000:.1f} | {lat / med_lat['unet']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
