@@ -155,8 +155,10 @@ def _write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
 
 def generate(cfg: GenerationConfig, resume: bool = False, progress: bool = True) -> dict:
     """Generate (or, with ``resume``, complete) the dataset; returns the generation record."""
+    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    datasets.disable_progress_bars()  # one "Map" bar per saved episode would drown our own bar
     root = Path(cfg.root)
     repair_interrupted_swap(root)
     staging, _ = _staging_paths(root)

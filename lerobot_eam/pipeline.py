@@ -53,7 +53,8 @@ def _follow_progress(proc: subprocess.Popen, log_path: Path, desc: str) -> None:
 
     from tqdm import tqdm
 
-    pattern = re.compile(rb"(\d+)/(\d+) \[")
+    # LeRobot's outer bars only ("Training", "Stepping through eval batches"), not the per-rollout ones.
+    pattern = re.compile(rb"(?:Training|Stepping through eval batches): +\d+%\|[^|]*\| *(\d+)/(\d+)")
     bar = None
     while proc.poll() is None:
         time.sleep(1.0)
