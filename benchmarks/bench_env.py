@@ -88,8 +88,8 @@ def main() -> None:
 
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores; "
           f"{args.episodes} episodes x {args.rounds} rounds; rect, random yaw, 3 distractors, 64x64")
-    print(f"| measure | value | ratio |")
-    print(f"|---|---|---|")
+    print("| measure | value | ratio |")
+    print("|---|---|---|")
     print(f"| env steps/s, with top render (64x64) | {med['step_render']:.0f} | 1.00 |")
     print(f"| env steps/s, physics + IK only | {med['step_norender']:.0f} | {med['step_norender'] / med['step_render']:.2f} |")
     print(f"| expert episodes/s, bare rollout | {med['episode_bare']:.2f} | 1.00 |")

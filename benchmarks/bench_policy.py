@@ -100,7 +100,7 @@ def main() -> None:
           f"{torch.get_num_threads()} threads; {args.rounds} rounds")
     print("| backbone | channels (level 1) | trainable params | params exported | train step b16 (s) | ratio | select_action b1 (ms) | ratio |")
     print("|---|---|---|---|---|---|---|---|")
-    for name, bb, exported, train_row in configs:
+    for name, bb, _exported, train_row in configs:
         p = policies[bb]
         params = count_parameters(p.backbone)
         exp_params = count_parameters(p.backbone.export())

@@ -58,7 +58,7 @@ def _follow_progress(proc: subprocess.Popen, log_path: Path, desc: str) -> None:
     bar = None
     while proc.poll() is None:
         time.sleep(1.0)
-        data = log_path.read_bytes()[-4000:]
+        data = log_path.read_bytes()[-65536:]
         hits = pattern.findall(data)
         if hits:
             done, total = (int(v) for v in hits[-1])

@@ -13,9 +13,8 @@ from functools import partial
 from typing import Any
 
 import torch
-from lerobot.processor import PolicyAction, PolicyProcessorPipeline, make_default_policy_processor_steps
+from lerobot.processor import PolicyAction, PolicyProcessorPipeline, TransitionKey, make_default_policy_processor_steps
 from lerobot.processor.converters import batch_to_transition
-from lerobot.processor import TransitionKey
 from lerobot.processor.factory import make_policy_processor_pipelines
 
 from .configuration_eam import EAMConfig
