@@ -77,7 +77,7 @@ def main() -> None:
     cfg = PandaGraspConfig(object="rect", rotation="random", distractors=3, terminate_on_success=False)
     env = PandaGraspEnv(cfg)
     bare_env = _NoRenderEnv(cfg)
-    n_steps = args.episodes * 39
+    n_steps = args.episodes * ScriptedGraspExpert(np.random.default_rng(0)).schedule.total_steps
     rows: dict[str, list[float]] = {k: [] for k in ("step_render", "step_norender", "episode_bare", "episode_recorded")}
     for r in range(args.rounds):
         rows["step_render"].append(time_steps(env, n_steps, seed=1000 * r))

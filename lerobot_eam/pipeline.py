@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets_gen.generate import GenerationConfig, generate, read_generation_record
+from datasets_gen.generate import GenerationConfig, GenerationError, generate
 from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.viz import dataset_preview, save_map_overlay
 
@@ -118,13 +118,15 @@ def main(argv: list[str] | None = None) -> int:
     root = out / "hub" / repo_id
     env_cfg = PandaGraspConfig(object=args.object)
     cfg = GenerationConfig(repo_id=repo_id, root=str(root), num_locations=args.num_locations, seed=args.seed, env=env_cfg)
-    record = read_generation_record(root) if root.exists() else None
     t0 = time.time()
-    if record is None or len(record["episodes"]) < cfg.num_episodes:
-        print(f"[pipeline] generating {cfg.num_episodes} demonstrations -> {root}", flush=True)
+    print(f"[pipeline] demonstrations: {cfg.num_episodes} -> {root}", flush=True)
+    # resume=True completes a partial dataset, returns a complete one as is, and refuses one that
+    # was generated with other parameters (e.g. by an older version of the env).
+    try:
         record = generate(cfg, resume=root.exists())
-    else:
-        print(f"[pipeline] dataset {root} is complete ({len(record['episodes'])} episodes), reusing it")
+    except GenerationError as e:
+        print(f"error: {e}\n(delete {root} or pass another --out)", file=sys.stderr)
+        return 2
     gen_s = time.time() - t0
     preview = dataset_preview(root, repo_id, out / "preview.png")
 

@@ -169,3 +169,29 @@ class Workspace:
         r = min(max(int(math.floor(row + 0.5)), 0), self.height_px - 1)
         c = min(max(int(math.floor(col + 0.5)), 0), self.width_px - 1)
         return r, c
+
+
+@dataclass
+class WorkspaceConfig:
+    """Config fields that define the workspace; shared by the env and the policy configs.
+
+    The image grid size comes from the camera (env) or the image feature (policy), so it is an
+    argument of :meth:`make_workspace`, not a field.
+    """
+
+    workspace_x_min_m: float = 0.25
+    workspace_x_max_m: float = 0.75
+    workspace_y_min_m: float = -0.25
+    workspace_y_max_m: float = 0.25
+    camera_yaw_deg: float = 0.0
+
+    def make_workspace(self, image_size_px: int) -> Workspace:
+        return Workspace(
+            x_min_m=self.workspace_x_min_m,
+            x_max_m=self.workspace_x_max_m,
+            y_min_m=self.workspace_y_min_m,
+            y_max_m=self.workspace_y_max_m,
+            height_px=image_size_px,
+            width_px=image_size_px,
+            camera_yaw_rad=math.radians(self.camera_yaw_deg),
+        )

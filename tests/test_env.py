@@ -93,7 +93,7 @@ def test_observation_and_info_contract(cube_env):
     assert set(info) >= {"is_success", "is_reached"} and info["is_success"] is False
     # The home image stays the reset-time view while the arm moves into the workspace.
     x, y, _ = info["target_pose"]
-    for _ in range(15):
+    for _ in range(25):  # 0.42 m down at the 0.25 m/s vertical speed limit: 17 steps
         obs, _, _, _, info = cube_env.step(np.array([x, y, 0.05, 0.0, 0.0], np.float32))
     np.testing.assert_array_equal(obs["pixels"]["top_home"], cube_env._home_image)
     assert red_mask(obs["pixels"]["top"]).sum() < red_mask(obs["pixels"]["top_home"]).sum(), "the hand should hide the cube"

@@ -7,10 +7,9 @@ The LeRobot env config (`eam_panda`, ``lerobot_eam.envs.lerobot_env``) inherits 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 
-from lerobot_eam.workspace import Workspace
+from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
 OBJECTS = ("cube", "rect")
 ROTATIONS = ("none", "90", "random")
@@ -37,10 +36,10 @@ class GraspSchedule:
 
     hover_height_m: float = 0.12
     lift_height_m: float = 0.22
-    approach_steps: int = 15
+    approach_steps: int = 16
     descend_steps: int = 6
     close_steps: int = 6
-    lift_steps: int = 8
+    lift_steps: int = 9
     hold_steps: int = 4
 
     def scaled_to_fps(self, fps: int) -> GraspSchedule:
@@ -55,7 +54,7 @@ class GraspSchedule:
 
 
 @dataclass
-class PandaGraspConfig:
+class PandaGraspConfig(WorkspaceConfig):
     """Parameters of ``lerobot_eam/PandaGrasp-v0``.
 
     Attributes:
@@ -73,7 +72,9 @@ class PandaGraspConfig:
             moves it hides the workspace, and EAM predicts from the unoccluded home view.
         wrist_camera: also return an eye-in-hand image (key ``wrist``), same size.
         fps: control rate, Hz; each step runs ``physics_substeps`` MuJoCo steps of 1/(fps*substeps) s.
-        max_tcp_speed_m_s / max_yaw_rate_rad_s: speed limits of the straight-line TCP motion.
+        max_tcp_speed_m_s / max_tcp_z_speed_m_s / max_yaw_rate_rad_s: speed limits of the
+            straight-line TCP motion (overall, vertical, yaw). Lifting faster than ~0.3 m/s near
+            the robot base swings the folded arm enough to shake a rectangle out of the fingers.
         episode_length: steps before truncation (``max_episode_steps``).
         terminate_on_success: end the episode once the object is lifted and held.
         render_size: side of ``render()`` frames (overview camera), pixels.
@@ -87,16 +88,12 @@ class PandaGraspConfig:
     distractors: int = 0
     region: str = "full"
     image_size: int = 64
-    workspace_x_min_m: float = 0.25
-    workspace_x_max_m: float = 0.75
-    workspace_y_min_m: float = -0.25
-    workspace_y_max_m: float = 0.25
-    camera_yaw_deg: float = 0.0
     home_camera: bool = True
     wrist_camera: bool = False
     fps: int = 10
     physics_substeps: int = 50
     max_tcp_speed_m_s: float = 0.6
+    max_tcp_z_speed_m_s: float = 0.25
     max_yaw_rate_rad_s: float = 3.0
     episode_length: int = 45
     terminate_on_success: bool = True
@@ -126,15 +123,7 @@ class PandaGraspConfig:
 
     @property
     def workspace(self) -> Workspace:
-        return Workspace(
-            x_min_m=self.workspace_x_min_m,
-            x_max_m=self.workspace_x_max_m,
-            y_min_m=self.workspace_y_min_m,
-            y_max_m=self.workspace_y_max_m,
-            height_px=self.image_size,
-            width_px=self.image_size,
-            camera_yaw_rad=math.radians(self.camera_yaw_deg),
-        )
+        return self.make_workspace(self.image_size)
 
     @property
     def object_half_size_m(self) -> tuple[float, float, float]:

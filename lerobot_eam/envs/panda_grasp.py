@@ -277,9 +277,13 @@ class PandaGraspEnv(gym.Env):
 
         dt = self.config.control_dt_s
         delta = target_pos - self._cmd_pos
-        dist = float(np.linalg.norm(delta))
-        max_step = self.config.max_tcp_speed_m_s * dt
-        self._cmd_pos = target_pos.copy() if dist <= max_step else self._cmd_pos + delta * (max_step / dist)
+        # One scale factor for the whole step keeps the path a straight line under both limits.
+        scale = min(
+            1.0,
+            self.config.max_tcp_speed_m_s * dt / max(float(np.linalg.norm(delta)), 1e-12),
+            self.config.max_tcp_z_speed_m_s * dt / max(abs(float(delta[2])), 1e-12),
+        )
+        self._cmd_pos = self._cmd_pos + delta * scale
         dyaw = target_yaw - self._cmd_yaw
         self._cmd_yaw += float(np.clip(dyaw, -self.config.max_yaw_rate_rad_s * dt, self.config.max_yaw_rate_rad_s * dt))
 

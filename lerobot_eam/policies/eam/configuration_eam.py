@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
@@ -10,7 +9,7 @@ from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_eam.envs.configuration import GraspSchedule
-from lerobot_eam.workspace import Workspace
+from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
 BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
 MAP_TYPES = ("gradient", "one_hot")
@@ -20,7 +19,7 @@ REPLAN_MODES = ("once", "every_step")
 
 @PreTrainedConfig.register_subclass("eam")
 @dataclass
-class EAMConfig(PreTrainedConfig):
+class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     """Spatially Equivariant Action Maps (thesis ch. 7).
 
     A fully convolutional backbone maps the top image (``image_key``) to a 1 x H x W action map
@@ -71,12 +70,6 @@ class EAMConfig(PreTrainedConfig):
     loss: str = "l1_mse"
     image_key: str = "observation.images.top_home"
     label_key: str = "grasp_target"
-
-    workspace_x_min_m: float = 0.25
-    workspace_x_max_m: float = 0.75
-    workspace_y_min_m: float = -0.25
-    workspace_y_max_m: float = 0.25
-    camera_yaw_deg: float = 0.0
 
     subpixel: bool = False
     replan: str = "once"
@@ -164,13 +157,4 @@ class EAMConfig(PreTrainedConfig):
         return int(self.image_features[self.image_key].shape[1])
 
     def workspace(self, image_size_px: int | None = None) -> Workspace:
-        n = image_size_px or self.image_size_px
-        return Workspace(
-            x_min_m=self.workspace_x_min_m,
-            x_max_m=self.workspace_x_max_m,
-            y_min_m=self.workspace_y_min_m,
-            y_max_m=self.workspace_y_max_m,
-            height_px=n,
-            width_px=n,
-            camera_yaw_rad=math.radians(self.camera_yaw_deg),
-        )
+        return self.make_workspace(image_size_px or self.image_size_px)
