@@ -211,3 +211,17 @@ def test_hub_dir_layout(tmp_path):
     code = cli_main(["--repo-id", "me/tiny", "--hub-dir", str(tmp_path), "--num-locations", "1", "--no-progress"])
     assert code == 0
     assert (tmp_path / "me" / "tiny" / "meta" / "info.json").exists()
+
+
+def test_video_storage_round_trips(tmp_path):
+    root = tmp_path / "vid"
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=1, seed=1, video=True, env=PandaGraspConfig(object="cube"))
+    generate(cfg, progress=False)
+    ds = _load(root)
+    assert ds.meta.video_keys == ["observation.images.top", "observation.images.top_home"]
+    assert list(root.rglob("*.mp4"))
+    item = ds[0]
+    img = (item["observation.images.top"].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+    ws = Workspace()
+    r, c = ws.pixel_index(float(item["grasp_target"][0]), float(item["grasp_target"][1]))
+    assert red_mask(img)[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].any()  # lossy, but the object is where the label says

@@ -185,3 +185,19 @@ def test_rotation_modes():
             assert tall == (rotation == "none")
         finally:
             env.close()
+
+
+def test_optional_wrist_camera_sees_the_object_from_the_hand():
+    env = PandaGraspEnv(PandaGraspConfig(object="cube", wrist_camera=True))
+    try:
+        obs, info = env.reset(seed=0, options={"target_pose": [0.5, 0.0, 0.0]})
+        assert obs["pixels"]["wrist"].shape == (64, 64, 3) and obs["pixels"]["wrist"].dtype == np.uint8
+        assert env.observation_space["pixels"].contains(obs["pixels"])
+        for _ in range(20):  # hover 12 cm above the cube: it fills the middle of the wrist image
+            obs, *_ = env.step(np.array([0.5, 0.0, 0.12, 0.0, 0.0], np.float32))
+        mask = red_mask(obs["pixels"]["wrist"])
+        assert mask.sum() > 20
+        rows, cols = np.nonzero(mask)
+        assert 16 <= rows.mean() <= 48 and 16 <= cols.mean() <= 48
+    finally:
+        env.close()

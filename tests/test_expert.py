@@ -69,3 +69,15 @@ def test_schedule_scales_with_the_control_rate():
 def test_expert_needs_a_plan_first():
     with pytest.raises(RuntimeError, match="plan"):
         ScriptedGraspExpert(np.random.default_rng(0)).action(0)
+
+
+def test_schedule_and_expert_work_at_another_control_rate():
+    cfg = PandaGraspConfig(object="cube", fps=20, episode_length=90, terminate_on_success=False)
+    env = PandaGraspEnv(cfg)
+    try:
+        expert = ScriptedGraspExpert(np.random.default_rng(0), schedule=GraspSchedule().scaled_to_fps(20))
+        success, reached, _, steps = run_expert_episode(env, expert, seed=3)
+    finally:
+        env.close()
+    assert success and reached
+    assert steps == 2 * GraspSchedule().total_steps
