@@ -19,6 +19,7 @@ import threading
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import datasets
 import numpy as np
 from tqdm import tqdm
 
@@ -155,10 +156,8 @@ def _write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
 
 def generate(cfg: GenerationConfig, resume: bool = False, progress: bool = True) -> dict:
     """Generate (or, with ``resume``, complete) the dataset; returns the generation record."""
-    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    datasets.disable_progress_bars()  # one "Map" bar per saved episode would drown our own bar
     root = Path(cfg.root)
     repair_interrupted_swap(root)
     staging, _ = _staging_paths(root)
@@ -251,6 +250,9 @@ def _record_episode(env: PandaGraspEnv, ds, cfg: GenerationConfig, loc: int, gra
         if success:
             for frame in frames:
                 ds.add_frame(frame)
+            # One "Map" bar per saved episode would drown our own; LeRobot's loaders re-enable
+            # them on exit, so switch them off right here.
+            datasets.disable_progress_bars()
             ds.save_episode()
             return {
                 "location": loc,

@@ -27,6 +27,13 @@ from lerobot_eam.backbones import (
     make_backbone,
     steerable_basis,
 )
+from lerobot_eam.backbones.equivariance import (
+    analytic_image,
+    disk_mask,
+    mean_rotation_error,
+    rotate_bilinear,
+    rotation_error,
+)
 
 TOL = 1e-5  # max abs error relative to the output's max abs value (float32)
 EXACT_GROUPS = ["C2", "D2", "C4", "D4", "C8"]  # checked on their 90-degree rotations and mirrors
@@ -384,58 +391,12 @@ def test_c8_steerable_basis_has_even_fewer_parameters():
 # ---------------------------------------------------------------------------------------------
 # C8: exact at 90 degrees, approximately equivariant at 45 degrees
 # ---------------------------------------------------------------------------------------------
-def _analytic_image(batch: int, n: int, seed: int, angle: float, fmax: float = 0.06, radius: float = 28.8):
-    """Band-limited random RGB image in a soft disk, sampled at coordinates rotated by ``angle``.
-
-    Sampling the continuous image directly (instead of interpolating the unrotated one) makes
-    the rotated input exact, so the measurement only sees the network's error and the output's
-    bilinear resampling.
-    """
-    gen = torch.Generator().manual_seed(seed)
-    nf = 12
-    k = torch.randn(batch, 3, nf, 2, generator=gen)
-    k = k / k.norm(dim=-1, keepdim=True) * (torch.rand(batch, 3, nf, 1, generator=gen) * fmax * 2 * math.pi)
-    phase = torch.rand(batch, 3, nf, generator=gen) * 2 * math.pi
-    i = torch.arange(n, dtype=torch.float32) - (n - 1) / 2
-    row, col = torch.meshgrid(i, i, indexing="ij")
-    u, v = col, -row  # u right, v up: positive angles counter-clockwise as displayed
-    c, s = math.cos(angle), math.sin(angle)
-    u, v = c * u + s * v, -s * u + c * v  # image rotated by +angle: sample at R(-angle) p
-    img = torch.cos(k[..., 0, None, None] * u + k[..., 1, None, None] * v + phase[..., None, None]).sum(2) / math.sqrt(
-        nf
-    )
-    return img * ((radius - torch.sqrt(u**2 + v**2)) / 3).clamp(0, 1)
-
-
-def _rotate_bilinear(x: torch.Tensor, angle: float) -> torch.Tensor:
-    """Counter-clockwise rotation (as displayed) about the image centre, bilinear, zeros outside."""
-    c, s = math.cos(angle), math.sin(angle)
-    theta = torch.tensor([[c, -s, 0.0], [s, c, 0.0]], dtype=x.dtype).expand(x.shape[0], 2, 3)
-    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
-    return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-
-
-def _disk(n: int, radius: float) -> torch.Tensor:
-    i = torch.arange(n) - (n - 1) / 2
-    return torch.sqrt(i[:, None] ** 2 + i[None, :] ** 2) <= radius
-
-
-def rotation_error(net: nn.Module, angle: float, seed: int, n: int = 64) -> float:
-    """||f(g x) - g f(x)|| / ||g f(x) - mean|| inside a disk of radius 19 px (scalar output maps)."""
-    net.eval()  # fresh BN (identity) keeps the zero background at zero: no square-border effects
-    with torch.no_grad():
-        a = net(_analytic_image(4, n, seed, angle))
-        b = _rotate_bilinear(net(_analytic_image(4, n, seed, 0.0)), angle)
-    m = _disk(n, 19.0)
-    return ((a - b)[..., m].norm() / (b[..., m] - b[..., m].mean()).norm()).item()
-
-
 def test_rotation_helpers_agree():
     # the analytic and the interpolated rotations of the input turn the same way
-    x0, x1 = _analytic_image(1, 64, 0, 0.0), _analytic_image(1, 64, 0, math.pi / 4)
-    m = _disk(64, 26.0)
-    assert ((_rotate_bilinear(x0, math.pi / 4) - x1)[..., m].norm() / x1[..., m].norm()) < 0.05
-    assert torch.allclose(_analytic_image(1, 64, 0, math.pi / 2), torch.rot90(x0, 1, (-2, -1)), atol=1e-5)
+    x0, x1 = analytic_image(1, 64, 0, 0.0), analytic_image(1, 64, 0, math.pi / 4)
+    m = disk_mask(64, 26.0)
+    assert ((rotate_bilinear(x0, math.pi / 4) - x1)[..., m].norm() / x1[..., m].norm()) < 0.05
+    assert torch.allclose(analytic_image(1, 64, 0, math.pi / 2), torch.rot90(x0, 1, (-2, -1)), atol=1e-5)
 
 
 def test_c8_backbone_exact_at_90_degrees():
@@ -447,14 +408,6 @@ def test_c8_backbone_exact_at_90_degrees():
         net.train(mode)
         with torch.no_grad():
             _check_equivariant(net, g, x, in_regular=False, out_regular=False)
-
-
-def _mean_rotation_error(build, angle: float = math.pi / 4, seeds: int = 8) -> float:
-    errs = []
-    for s in range(seeds):
-        torch.manual_seed(1000 + s)  # each network from its own fixed seed: deterministic measurement
-        errs.append(rotation_error(build(), angle, s))
-    return sum(errs) / len(errs)
 
 
 def test_c8_layers_nearly_equivariant_at_45_degrees():
@@ -469,7 +422,7 @@ def test_c8_layers_nearly_equivariant_at_45_degrees():
             nn.Conv2d(3, 16, 3, padding=1), nn.ReLU(), nn.Conv2d(16, 16, 3, padding=1), nn.Conv2d(16, 1, 1)
         )
 
-    c8, plain = _mean_rotation_error(c8_stack, seeds=4), _mean_rotation_error(plain_stack, seeds=4)
+    c8, plain = mean_rotation_error(c8_stack, seeds=4), mean_rotation_error(plain_stack, seeds=4)
     assert c8 < 0.1 and c8 < 0.25 * plain, (c8, plain)
 
 
@@ -479,8 +432,8 @@ def test_c8_backbone_more_equivariant_at_45_degrees_than_plain_unet():
     Measured (8 seeds, 64x64): C8 0.27, plain 0.65 at depth 2; at depth 3 the gap mostly closes
     (C8 0.70, plain 0.79) because errors accumulate through ReLUs and the coarse 8x8 level.
     """
-    c8 = _mean_rotation_error(lambda: make_backbone("C8", depth=2))
-    plain = _mean_rotation_error(lambda: make_backbone("unet", depth=2))
+    c8 = mean_rotation_error(lambda: make_backbone("C8", depth=2))
+    plain = mean_rotation_error(lambda: make_backbone("unet", depth=2))
     assert c8 < 0.6 * plain, (c8, plain)
     # at 90 degrees the same measurement is at the resampling floor for C8 only
     torch.manual_seed(0)

@@ -1,0 +1,317 @@
+"""Analyses that load trained checkpoints in-process: map equivariance, map grids, latency.
+
+* :func:`equivariance_scores`: for an image ``x`` and a rotation ``g`` of the *image plane*,
+  compare ``map(g x)`` with ``g map(x)``. Multiples of 90 degrees are ``torch.rot90`` (exact on
+  the pixel grid, so an exactly equivariant net scores corr 1, rel. L2 0); other angles (C8's 45
+  degrees) rotate disk-masked images bilinearly about the image centre and compare inside the
+  disk shrunk by a margin (the resampling is not exact, so even an ideal net scores slightly
+  below 1 there).
+* :func:`save_map_grid`: thesis Fig. 8.5 / 8.6 / 8.9 / 8.12 style grids (rows = models,
+  columns = scenes).
+* :func:`time_policies`: ``select_action`` latency on env observations, all checkpoints
+  round-robin in one process (this machine has slow phases: only same-run ratios are reliable).
+
+Frames: images and maps are (row, col) pixel grids of the top camera (row 0 = far edge of the
+workspace, image up = base +x, image left = base +y); grasp targets are base-frame metres.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from lerobot_eam.experiments.config import EquivarianceSpec, ExperimentConfig, env_config
+
+
+# ---------------------------------------------------------------------------------------------
+# scenes and policies
+# ---------------------------------------------------------------------------------------------
+def home_scenes(env: dict, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Home (reset-time, unoccluded) top images of ``env`` at ``seeds``: uint8 (N, H, W, 3), and the
+    targets' [x, y, yaw] (N, 3), base frame, metres / radians."""
+    from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+
+    sim = PandaGraspEnv(env_config(env, "scene env"))
+    try:
+        images, targets = [], []
+        for s in seeds:
+            obs, info = sim.reset(seed=int(s))
+            images.append(obs["pixels"]["top_home"])
+            targets.append(np.asarray(info["target_pose"], dtype=np.float64))
+    finally:
+        sim.close()
+    return np.stack(images), np.stack(targets)
+
+
+def images_to_tensor(images: np.ndarray) -> torch.Tensor:
+    """uint8 (N, H, W, 3) -> float32 (N, 3, H, W) in [0, 1], what LeRobot feeds policies."""
+    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
+
+
+def load_policy(checkpoint: str | Path):
+    """(policy in eval mode, pre-processor, post-processor) of a ``lerobot-train`` checkpoint, on CPU."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    import lerobot_eam  # noqa: F401  (registers the eam policy type)
+
+    checkpoint = str(checkpoint)
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint).eval()
+    pre, post = make_pre_post_processors(
+        policy.config, pretrained_path=checkpoint, preprocessor_overrides={"device_processor": {"device": "cpu"}}
+    )
+    return policy, pre, post
+
+
+def load_eam(checkpoint: str | Path):
+    from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
+
+    return EAMPolicy.from_pretrained(str(checkpoint)).eval()
+
+
+# ---------------------------------------------------------------------------------------------
+# equivariance
+# ---------------------------------------------------------------------------------------------
+def rotate_bilinear(x: torch.Tensor, angle_rad: float) -> torch.Tensor:
+    """Rotate (B, C, H, W) about the image centre, counter-clockwise as displayed; zeros outside."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    theta = torch.tensor([[c, -s, 0.0], [s, c, 0.0]], dtype=x.dtype).expand(x.shape[0], 2, 3)
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def disk_mask(n: int, radius_px: float) -> torch.Tensor:
+    """(n, n) bool: pixel centres within ``radius_px`` of the image centre."""
+    i = torch.arange(n, dtype=torch.float64) - (n - 1) / 2
+    return torch.sqrt(i[:, None] ** 2 + i[None, :] ** 2) <= radius_px
+
+
+def _quarter_turns(angle_deg: float) -> int | None:
+    q = angle_deg / 90.0
+    return int(round(q)) % 4 if abs(q - round(q)) < 1e-9 else None
+
+
+def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_margin_px: float = 2.0) -> dict:
+    """Per angle: how well ``predict_map`` commutes with rotating the image plane.
+
+    Args:
+        predict_map: (N, 3, H, W) float images -> (N, 1, H, W) map logits.
+        images: (N, 3, H, W) float images in [0, 1], square.
+        angles_deg: rotations to test (counter-clockwise as displayed).
+
+    Returns ``{"<angle>": {"corr", "rel_l2", "peak_px", "n"}}``, means over images of: the Pearson
+    correlation of ``a = map(g x)`` and ``b = g map(x)`` over the compared pixels; the relative
+    error ``||a - b|| / ||b - mean(b)||``; and the distance between their argmax pixels (where
+    the decoded grasp moves), pixels.
+    """
+    n = images.shape[-1]
+    if images.ndim != 4 or images.shape[-2] != n:
+        raise ValueError(f"images must be (N, 3, H, H), got {tuple(images.shape)}")
+    out = {}
+    with torch.no_grad():
+        for angle in angles_deg:
+            q = _quarter_turns(angle)
+            if q is not None:
+                mask = torch.ones(n, n, dtype=torch.bool)
+                a = predict_map(torch.rot90(images, q, dims=(-2, -1)))
+                b = torch.rot90(predict_map(images), q, dims=(-2, -1))
+            else:
+                x = images * disk_mask(n, n / 2).to(images.dtype)
+                rad = math.radians(angle)
+                a = predict_map(rotate_bilinear(x, rad))
+                b = rotate_bilinear(predict_map(x), rad)
+                mask = disk_mask(n, n / 2 - disk_margin_px)
+            a, b = a[:, 0].double(), b[:, 0].double()
+            corr, rel, peak = [], [], []
+            rows, cols = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+            for ai, bi in zip(a, b, strict=True):
+                am, bm = ai[mask], bi[mask]
+                da, db = am - am.mean(), bm - bm.mean()
+                corr.append(float((da * db).sum() / (da.norm() * db.norm()).clamp(min=1e-12)))
+                rel.append(float((am - bm).norm() / db.norm().clamp(min=1e-12)))
+                ia, ib = int(torch.argmax(am)), int(torch.argmax(bm))
+                ra, ca = rows[mask][ia], cols[mask][ia]
+                rb, cb = rows[mask][ib], cols[mask][ib]
+                peak.append(float(math.hypot(ra - rb, ca - cb)))
+            out[f"{angle:g}"] = {"corr": float(np.mean(corr)), "rel_l2": float(np.mean(rel)),
+                                 "peak_px": float(np.mean(peak)), "n": len(corr)}
+    return out
+
+
+def checkpoint_equivariance(checkpoint: Path, envs: list[dict], spec: EquivarianceSpec, seed0: int) -> dict:
+    """:func:`equivariance_scores` of an EAM checkpoint on ``spec.scenes`` home images per env."""
+    policy = load_eam(checkpoint)
+    seeds = [seed0 + i for i in range(spec.scenes)]
+    images = torch.cat([images_to_tensor(home_scenes(env, seeds)[0]) for env in envs])
+    scores = equivariance_scores(policy.predict_map, images, spec.angles_deg, spec.disk_margin_px)
+    return {"scores": scores, "scenes": int(images.shape[0]), "scene_seeds": [seeds[0], seeds[-1]], **dataclasses.asdict(spec)}
+
+
+# ---------------------------------------------------------------------------------------------
+# map grids
+# ---------------------------------------------------------------------------------------------
+def save_map_grid(path: Path, images: np.ndarray, rows: list[tuple[str, np.ndarray]], targets_px: list[tuple[float, float]],
+                  title: str) -> Path:
+    """Row 0: the input images; then one row per model: its map (min-max scaled per scene) over the
+    image, the decoded argmax (cyan x) and the true object centre (white o).
+
+    ``rows``: (label, maps (N, H, W) logits); ``targets_px``: (row, col) of the object per scene.
+    """
+    import matplotlib.pyplot as plt
+
+    from lerobot_eam import viz  # noqa: F401  (selects the headless matplotlib backend)
+
+    n_scenes = images.shape[0]
+    fig, axes = plt.subplots(1 + len(rows), n_scenes, figsize=(1.7 * n_scenes + 1.2, 1.7 * (1 + len(rows))), squeeze=False)
+    for j in range(n_scenes):
+        axes[0, j].imshow(images[j])
+        axes[0, j].set_title(f"scene {j}", fontsize=8)
+        for i, (_, maps) in enumerate(rows, start=1):
+            m = np.asarray(maps[j], dtype=np.float64)
+            m = (m - m.min()) / (np.ptp(m) + 1e-12)
+            ax = axes[i, j]
+            ax.imshow(m, cmap="viridis")
+            r, c = np.unravel_index(int(np.argmax(m)), m.shape)
+            ax.plot(c, r, "x", color="cyan", markersize=7, mew=1.5)
+            tr, tc = targets_px[j]
+            ax.plot(tc, tr, "o", mfc="none", mec="white", markersize=8, mew=1.0)
+    axes[0, 0].set_ylabel("input", fontsize=8)
+    for i, (label, _) in enumerate(rows, start=1):
+        axes[i, 0].set_ylabel(label, fontsize=8)
+    for ax in axes.flat:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# latency
+# ---------------------------------------------------------------------------------------------
+def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0: int) -> dict[str, dict]:
+    """``select_action`` latency of each checkpoint on env observations, round-robin per episode.
+
+    Each episode is run to its end by each policy in turn from the same seed; per policy:
+    ``first_call_ms`` (median over episodes of the first call after ``reset()``, which runs the
+    network for both EAM and ACT), ``per_step_ms`` (mean over all steps: EAM decodes once per
+    episode, ACT re-plans every ``n_action_steps``), ``steps``, ``params``. Times are wall clock
+    of ``select_action`` under ``torch.inference_mode`` (pre/post-processing excluded), ms.
+    """
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+
+    loaded = {label: load_policy(ckpt) for label, ckpt in checkpoints.items()}
+    sim = PandaGraspEnv(env_config(env, "timing env"))
+    first = {label: [] for label in loaded}
+    every = {label: [] for label in loaded}
+    try:
+        for ep in range(episodes):
+            for label, (policy, pre, post) in loaded.items():
+                obs, _ = sim.reset(seed=seed0 + ep)
+                policy.reset()
+                for step in range(sim.config.episode_length):
+                    batch = preprocess_observation(obs)
+                    batch["task"] = [sim.task]
+                    batch = pre(batch)
+                    t0 = time.perf_counter()
+                    with torch.inference_mode():
+                        action = policy.select_action(batch)
+                    dt = time.perf_counter() - t0
+                    (first[label] if step == 0 else every[label]).append(dt)
+                    action = post(action)
+                    obs, _, terminated, truncated, _ = sim.step(action.cpu().numpy()[0])
+                    if terminated or truncated:
+                        break
+    finally:
+        sim.close()
+    out = {}
+    for label, (policy, _, _) in loaded.items():
+        all_calls = first[label] + every[label]
+        out[label] = {
+            "first_call_ms": 1000 * float(np.median(first[label])),
+            "per_step_ms": 1000 * float(np.mean(all_calls)),
+            "steps": len(all_calls),
+            "episodes": episodes,
+            "params": int(sum(p.numel() for p in policy.parameters())),
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# post-run analyses of an experiment (replicate 0 of every cell)
+# ---------------------------------------------------------------------------------------------
+def run_post_analyses(cfg: ExperimentConfig, paths, threads: int) -> None:
+    """Map grids (``cfg.map_grid``) and latency timing (``cfg.timing``) into ``<exp>/analysis/``.
+
+    Uses the replicate-0 checkpoint of every cell; skipped when the outputs exist for the same
+    checkpoints and settings.
+    """
+    from lerobot_eam.experiments.runner import SCENE_SEED, Unit, digest, read_json, test_env, unit_inputs, write_json
+
+    if cfg.map_grid is None and cfg.timing is None:
+        return
+    torch.set_num_threads(threads)
+    out = paths.exp_dir / "analysis"
+    ckpts = {}
+    for d in cfg.datasets:
+        for m in cfg.models:
+            ckpts[(d.name, m.name)] = unit_inputs(cfg, Unit(d.name, m.name, 0), paths)[1].checkpoint
+    if cfg.map_grid is not None:
+        eam_cells = [(d, m) for (d, m) in ckpts if cfg.model(m).policy == "eam"]
+        key = digest({"ckpts": [str(ckpts[c]) for c in eam_cells], "spec": dataclasses.asdict(cfg.map_grid),
+                      "tests": [test_env(cfg.datasets[0], t) for t in cfg.tests]})
+        meta = read_json(out / "maps.json")
+        if meta is None or meta.get("key") != key or not all(Path(p).exists() for p in meta["files"]):
+            print(f"[experiments] map grids for {len(eam_cells)} models x {len(cfg.tests)} tests", flush=True)
+            policies = {c: load_eam(ckpts[c]) for c in eam_cells}
+            seeds = [SCENE_SEED + i for i in range(cfg.map_grid.scenes)]
+            files = []
+            for t in cfg.tests:
+                env = test_env(cfg.dataset(eam_cells[0][0]), t)
+                images, targets = home_scenes(env, seeds)
+                ws = env_config(env, "scene env").workspace
+                x = images_to_tensor(images)
+                with torch.no_grad():
+                    rows = [(f"{cfg.dataset(d).display}\n{cfg.model(m).display}" if len(cfg.datasets) > 1 else cfg.model(m).display,
+                             policies[(d, m)].predict_map(x)[:, 0].numpy()) for (d, m) in eam_cells]
+                targets_px = [ws.world_to_pixel(float(tx), float(ty)) for tx, ty, _ in targets]
+                files.append(str(save_map_grid(out / f"maps_{t.name}.png", images, rows, targets_px,
+                                               f"{cfg.title}: predicted maps, test {t.display} (x decoded, o true centre)")))
+            write_json(out / "maps.json", {"key": key, "files": files, "scene_seeds": [seeds[0], seeds[-1]]})
+    if cfg.timing is not None:
+        key = digest({"ckpts": {f"{d}__{m}": str(p) for (d, m), p in ckpts.items()}, "spec": dataclasses.asdict(cfg.timing)})
+        meta = read_json(out / "timing.json")
+        if meta is None or meta.get("key") != key:
+            env = test_env(cfg.datasets[0], cfg.tests[0])
+            print(f"[experiments] timing select_action of {len(ckpts)} checkpoints, {cfg.timing.episodes} episodes each", flush=True)
+            results = time_policies({f"{d}__{m}": p for (d, m), p in ckpts.items()}, env, cfg.timing.episodes, SCENE_SEED)
+            from lerobot_eam.experiments.runner import machine_info
+
+            write_json(out / "timing.json", {"key": key, "env": env, "threads": threads, "machine": machine_info(),
+                                             "results": results})
+
+
+__all__ = [
+    "checkpoint_equivariance",
+    "disk_mask",
+    "equivariance_scores",
+    "home_scenes",
+    "images_to_tensor",
+    "load_policy",
+    "rotate_bilinear",
+    "run_post_analyses",
+    "save_map_grid",
+    "time_policies",
+]
