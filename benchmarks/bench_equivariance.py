@@ -28,8 +28,8 @@ def main() -> None:
     for depth in (2, 3):
         ref = None
         for name in ("unet", "C4", "D4", "C8"):
-            e45 = mean_rotation_error(lambda n=name: make_backbone(n, depth=depth), math.pi / 4, args.seeds)
-            e90 = mean_rotation_error(lambda n=name: make_backbone(n, depth=depth), math.pi / 2, args.seeds)
+            e45 = mean_rotation_error(lambda n=name, d=depth: make_backbone(n, depth=d), math.pi / 4, args.seeds)
+            e90 = mean_rotation_error(lambda n=name, d=depth: make_backbone(n, depth=d), math.pi / 2, args.seeds)
             ref = e45 if name == "unet" else ref
             print(f"| {depth} | {name} | {e45:.3f} | {e45 / ref:.2f} | {e90:.2e} |")
 
