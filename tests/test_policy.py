@@ -192,3 +192,26 @@ def test_preprocessor_carries_the_label_through():
 def test_optimizer_preset_is_the_thesis_adam():
     opt = make_config().get_optimizer_preset()
     assert opt.lr == 1e-3 and opt.weight_decay == 1e-7
+
+
+def test_corrupt_or_mismatched_checkpoints_raise_clear_errors(tmp_path):
+    policy = EAMPolicy(make_config())
+    policy.save_pretrained(tmp_path / "ok")
+    weights = tmp_path / "ok" / "model.safetensors"
+    # truncated file
+    bad = tmp_path / "bad"
+    import shutil
+
+    shutil.copytree(tmp_path / "ok", bad)
+    data = weights.read_bytes()
+    (bad / "model.safetensors").write_bytes(data[: len(data) // 2])
+    with pytest.raises(RuntimeError, match="cannot load EAM weights .*model.safetensors"):
+        EAMPolicy.from_pretrained(bad)
+    # weights of another backbone under this config
+    other = tmp_path / "other"
+    EAMPolicy(make_config(backbone="C8")).save_pretrained(other)
+    shutil.copy(weights, other / "model.safetensors")
+    with pytest.raises(RuntimeError, match="another backbone"):
+        EAMPolicy.from_pretrained(other)
+    # the intact one still loads
+    EAMPolicy.from_pretrained(tmp_path / "ok")

@@ -151,7 +151,8 @@ def checkpoint_equivariance(checkpoint: Path, envs: list[dict], spec: Equivarian
     seeds = [seed0 + i for i in range(spec.scenes)]
     images = torch.cat([images_to_tensor(home_scenes(env, seeds)[0]) for env in envs])
     scores = equivariance_scores(policy.predict_map, images, spec.angles_deg, spec.disk_margin_px)
-    return {"scores": scores, "scenes": int(images.shape[0]), "scene_seeds": [seeds[0], seeds[-1]], **dataclasses.asdict(spec)}
+    return {**dataclasses.asdict(spec), "scores": scores, "scenes": int(images.shape[0]), "scenes_per_test": spec.scenes,
+            "scene_seeds": [seeds[0], seeds[-1]]}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,7 +189,7 @@ def save_map_grid(path: Path, images: np.ndarray, rows: list[tuple[str, np.ndarr
     for ax in axes.flat:
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(title, fontsize=9)
+    fig.suptitle(title, fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
@@ -202,7 +203,8 @@ def save_map_grid(path: Path, images: np.ndarray, rows: list[tuple[str, np.ndarr
 def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0: int) -> dict[str, dict]:
     """``select_action`` latency of each checkpoint on env observations, round-robin per episode.
 
-    Each episode is run to its end by each policy in turn from the same seed; per policy:
+    After one untimed warm-up episode, each episode is run to its end by each policy in turn from
+    the same seed; per policy:
     ``first_call_ms`` (median over episodes of the first call after ``reset()``, which runs the
     network for both EAM and ACT), ``per_step_ms`` (mean over all steps: EAM decodes once per
     episode, ACT re-plans every ``n_action_steps``), ``steps``, ``params``. Times are wall clock
@@ -217,9 +219,10 @@ def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0:
     first = {label: [] for label in loaded}
     every = {label: [] for label in loaded}
     try:
-        for ep in range(episodes):
+        # Episode -1 is an untimed warm-up: first calls build caches (EAM exports its G-CNN to plain convs).
+        for ep in range(-1, episodes):
             for label, (policy, pre, post) in loaded.items():
-                obs, _ = sim.reset(seed=seed0 + ep)
+                obs, _ = sim.reset(seed=seed0 + max(ep, 0))
                 policy.reset()
                 for step in range(sim.config.episode_length):
                     batch = preprocess_observation(obs)
@@ -229,7 +232,8 @@ def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0:
                     with torch.inference_mode():
                         action = policy.select_action(batch)
                     dt = time.perf_counter() - t0
-                    (first[label] if step == 0 else every[label]).append(dt)
+                    if ep >= 0:
+                        (first[label] if step == 0 else every[label]).append(dt)
                     action = post(action)
                     obs, _, terminated, truncated, _ = sim.step(action.cpu().numpy()[0])
                     if terminated or truncated:
@@ -288,7 +292,7 @@ def run_post_analyses(cfg: ExperimentConfig, paths, threads: int) -> None:
                              policies[(d, m)].predict_map(x)[:, 0].numpy()) for (d, m) in eam_cells]
                 targets_px = [ws.world_to_pixel(float(tx), float(ty)) for tx, ty, _ in targets]
                 files.append(str(save_map_grid(out / f"maps_{t.name}.png", images, rows, targets_px,
-                                               f"{cfg.title}: predicted maps, test {t.display} (x decoded, o true centre)")))
+                                               f"{cfg.title}: predicted maps\ntest: {t.display} (x decoded, o true centre)")))
             write_json(out / "maps.json", {"key": key, "files": files, "scene_seeds": [seeds[0], seeds[-1]]})
     if cfg.timing is not None:
         key = digest({"ckpts": {f"{d}__{m}": str(p) for (d, m), p in ckpts.items()}, "spec": dataclasses.asdict(cfg.timing)})

@@ -20,6 +20,11 @@ METRIC_LABELS = {
     "is_reached": "is_reached % (thesis metric: TCP in grasp region at close)",
     "is_success": "is_success % (lifted and held)",
 }
+REUSED_NOTE = (
+    "\\* at least one replicate's checkpoint came from the shared cache (trained by an earlier invocation or "
+    "another experiment with the same dataset and training config); its training time is the one recorded "
+    "when it was trained (the run JSONs hold the machine and thread count of each training)."
+)
 YAW_NOTE = (
     "EAM predicts (x, y) only and grasps with a fixed yaw of 0 (gripper fingers closing across the "
     "vertical rectangle's short side). A rotated rectangle can therefore be *reached* (the thesis' metric: "
@@ -79,6 +84,7 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "is_success": summarize(e["is_success_pct"] for e in evals),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
+                    "train_reused": any(r["model"].get("reused") for r in cell),
                     "eval_s": summarize(e.get("eval_s") for e in evals),
                     "thesis_is_reached": None if ref is None else ref.value,
                     "thesis_is_success": None if ref_s is None else ref_s.value,
@@ -127,13 +133,14 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     """The markdown body of ``table.md`` (no top heading)."""
     d_, m_, t_ = (lambda n: cfg.dataset(n).display), (lambda n: cfg.model(n).display), (lambda n: cfg.test(n).display)
     reps = cfg.replicates
+    evaluation = (f"{cfg.eval_episodes} `lerobot-eval` episodes per test condition and replicate" if cfg.evaluate
+                  else "no `lerobot-eval` (map analysis only)")
     lines = [
         f"{cfg.description}",
         "",
         f"Protocol: {reps} replicate(s) per cell (each its own dataset seed, training seed and block of eval seeds), "
-        f"{cfg.eval_episodes} `lerobot-eval` episodes per test condition and replicate, always the final checkpoint "
-        "(`checkpoints/last`, never a selected one). Cells: mean ± sample std over replicates [min, max]; a single "
-        "replicate shows its value only.",
+        f"{evaluation}, always the final checkpoint (`checkpoints/last`, never a selected one). Cells: mean ± sample "
+        "std over replicates [min, max]; a single replicate shows its value only.",
         "",
     ]
     if rows:
@@ -154,9 +161,11 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
                                                                        if r["thesis_is_success"] is not None else "–"))
             cells += [fmt_stat(r["is_success"]), reps_cell]
             if show_train:
-                cells.append(fmt_stat(r["train_s"], 0))
+                cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        if show_train and any(r["train_reused"] for r in rows):
+            lines += [REUSED_NOTE, ""]
         sources = sorted({r["thesis_source"] for r in rows if r["thesis_source"]})
         if sources:
             lines += [f"Thesis numbers: {', '.join(sources)} (CoppeliaSim; success there = TCP inside the grasp region, "
@@ -188,10 +197,11 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         for d in cfg.datasets:
             for m in cfg.models:
                 t = timing["results"].get(f"{d.name}__{m.name}")
-                train = next((r["train_s"] for r in rows if r["dataset"] == d.name and r["model"] == m.name), None)
+                row = next((r for r in rows if r["dataset"] == d.name and r["model"] == m.name), None)
                 if t is None:
                     continue
-                lines.append(f"| {d.display} | {m.display} | {t['params'] / 1e6:.2f} M | {fmt_stat(train, 0) if train else '–'} | "
+                train = (fmt_stat(row["train_s"], 0) + (" *" if row["train_reused"] else "")) if row else "–"
+                lines.append(f"| {d.display} | {m.display} | {t['params'] / 1e6:.2f} M | {train} | "
                              f"{t['first_call_ms']:.1f} | {t['per_step_ms']:.2f} |")
         lines.append("")
     lines += ["Models:", ""]
@@ -365,10 +375,9 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
 
 
 def _link(path: Path, link_base: Path) -> str:
-    try:
-        return os.path.relpath(Path(path).resolve(), link_base.resolve())
-    except ValueError:
-        return str(path)
+    """Relative to ``link_base`` when inside it (RESULTS.md at the repo root), else absolute."""
+    path, base = Path(path).resolve(), Path(link_base).resolve()
+    return os.path.relpath(path, base) if path.is_relative_to(base) else str(path)
 
 
 def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | None = None, plots: list[Path] | None = None,

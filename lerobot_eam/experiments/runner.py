@@ -58,6 +58,8 @@ from lerobot_eam.pipeline import _bin as lerobot_bin
 
 SCENE_SEED = 50_000  # map analyses render scenes from seeds SCENE_SEED + i (disjoint from eval seeds)
 OVERLAYS_PER_EVAL = 2
+ASYNC_ENVS_MIN_EPISODES = 10
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 ALWAYS_PASSED_ENV_FIELDS = ("object", "rotation", "region", "distractors")
 
 
@@ -274,6 +276,7 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         "checkpoint_resolved": str(plan.checkpoint.resolve()),
         "train_s": meta.get("train_s"),
         "train_threads": meta.get("threads"),
+        "train_machine": meta.get("machine"),
         "seed": plan.seed,
         "reused": reused,
         "log": str(plan.train_dir.with_name(plan.name + ".log")),
@@ -455,16 +458,28 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path = "results", jobs: int
     Each process and its subprocesses get ``OMP_NUM_THREADS = cores // jobs`` (capped by an
     ``OMP_NUM_THREADS`` already set), so ``jobs`` parallel runs do not oversubscribe the cores.
     """
-    from tqdm import tqdm
-
-    from lerobot_eam.experiments.report import write_report
-
     t_start = time.time()
     paths = ExperimentPaths.of(cfg, out)
     paths.runs.mkdir(parents=True, exist_ok=True)
     threads = threads_per_job(jobs)
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(threads)  # inherited by workers and every lerobot subprocess
+    saved = {var: os.environ.get(var) for var in THREAD_VARS}
+    os.environ.update({var: str(threads) for var in THREAD_VARS})  # inherited by workers and every lerobot subprocess
+    try:
+        return _run_experiment(cfg, paths, jobs, threads, command, progress, t_start)
+    finally:
+        for var, value in saved.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
+
+
+def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, threads: int, command: str | None,
+                    progress: bool, t_start: float) -> RunSummary:
+    from tqdm import tqdm
+
+    from lerobot_eam.experiments.report import write_report
+
     units = plan_units(cfg)
     todo = [u for u in units if not is_finished(cfg, u, paths)]
     skipped = [u.run_id for u in units if u not in todo]
@@ -473,40 +488,33 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path = "results", jobs: int
     failed: dict[str, str] = {}
     ran: list[str] = []
 
-    # 1. every dataset the remaining runs need, before any training (parallel runs then only read them)
-    gens = {}
-    for u in todo:
-        g = generation_config(cfg.dataset(u.dataset), u.replicate, paths)
-        gens[g.root] = g
-    missing = [g for g in gens.values() if not _dataset_complete(g)]
-    if missing:
-        bar = tqdm(total=len(missing), desc=f"{cfg.results_name} datasets", unit="dataset", disable=not progress)
-        if jobs == 1:
-            for g in missing:
-                ensure_dataset(g, paths, progress=progress)
+    with contextlib.ExitStack() as stack:
+        # One pool for both phases: spawning workers (and their imports) costs seconds each time.
+        pool = stack.enter_context(_pool(jobs)) if jobs > 1 and todo else None
+        bad_datasets = _generate_datasets(cfg, todo, paths, pool, progress)
+        for u in todo:
+            root = generation_config(cfg.dataset(u.dataset), u.replicate, paths).root
+            if root in bad_datasets:
+                failed[u.run_id] = f"dataset {root} failed: {bad_datasets[root]}"
+        runnable = [u for u in todo if u.run_id not in failed]
+
+        # 2. train + evaluate
+        bar = tqdm(total=len(runnable), desc=f"{cfg.results_name} runs", unit="run", disable=not progress or not runnable)
+        if pool is None:
+            # Async vector envs step episodes in parallel on the free core, but their worker start-up
+            # (~10-20 s) outweighs that for a handful of episodes.
+            async_envs = cfg.eval_episodes >= ASYNC_ENVS_MIN_EPISODES
+            for u in runnable:
+                try:
+                    run_unit(cfg, u, paths, async_envs=async_envs)
+                    ran.append(u.run_id)
+                except (RuntimeError, OSError, ValueError) as e:
+                    failed[u.run_id] = str(e)
+                    print(f"[experiments] run {u.run_id} failed: {e}", file=sys.stderr, flush=True)
                 bar.update(1)
         else:
-            with _pool(jobs) as pool:
-                for fut in as_completed([pool.submit(_worker_dataset, g, paths) for g in missing]):
-                    fut.result()
-                    bar.update(1)
-        bar.close()
-
-    # 2. train + evaluate
-    bar = tqdm(total=len(todo), desc=f"{cfg.results_name} runs", unit="run", disable=not progress or not todo)
-    if jobs == 1:
-        for u in todo:
-            try:
-                run_unit(cfg, u, paths, async_envs=True)
-                ran.append(u.run_id)
-            except (RuntimeError, OSError, ValueError) as e:
-                failed[u.run_id] = str(e)
-                print(f"[experiments] run {u.run_id} failed: {e}", file=sys.stderr, flush=True)
-            bar.update(1)
-    else:
-        with _pool(jobs) as pool:
             # Sync vector envs: the jobs already fill the cores.
-            futures = {pool.submit(_worker_unit, cfg, u, paths, False): u for u in todo}
+            futures = {pool.submit(_worker_unit, cfg, u, paths, False): u for u in runnable}
             for fut in as_completed(futures):
                 u = futures[fut]
                 try:
@@ -517,7 +525,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path = "results", jobs: int
                     print(f"[experiments] run {u.run_id} failed (log: {paths.exp_dir / 'logs' / (u.run_id + '.run.log')}): {e}",
                           file=sys.stderr, flush=True)
                 bar.update(1)
-    bar.close()
+        bar.close()
 
     # 3. analyses over several checkpoints (serial, in this process: timings must not share the cores)
     if not failed:
@@ -544,6 +552,41 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path = "results", jobs: int
     print(f"[experiments] {cfg.results_name}: ran {len(ran)}, skipped {len(skipped)}, failed {len(failed)} "
           f"in {wall_s:.0f} s -> {paths.exp_dir / 'table.md'}", flush=True)
     return RunSummary(exp_dir=paths.exp_dir, ran=ran, skipped=skipped, failed=failed, wall_s=wall_s)
+
+
+def _generate_datasets(cfg: ExperimentConfig, todo: list[Unit], paths: ExperimentPaths, pool, progress: bool) -> dict[str, str]:
+    """Phase 1: every dataset the remaining runs need, before any training (runs then only read
+    them). Returns ``{root: error}`` for datasets that could not be generated."""
+    from tqdm import tqdm
+
+    gens = {}
+    for u in todo:
+        g = generation_config(cfg.dataset(u.dataset), u.replicate, paths)
+        gens[g.root] = g
+    missing = [g for g in gens.values() if not _dataset_complete(g)]
+    bad: dict[str, str] = {}
+    if not missing:
+        return bad
+    bar = tqdm(total=len(missing), desc=f"{cfg.results_name} datasets", unit="dataset", disable=not progress)
+    if pool is None:
+        for g in missing:
+            try:
+                ensure_dataset(g, paths, progress=progress)
+            except (RuntimeError, OSError, ValueError) as e:
+                bad[g.root] = str(e)
+            bar.update(1)
+    else:
+        futures = {pool.submit(_worker_dataset, g, paths): g for g in missing}
+        for fut in as_completed(futures):
+            try:
+                fut.result()
+            except Exception as e:  # noqa: BLE001  (other datasets and their runs go on)
+                bad[futures[fut].root] = f"{type(e).__name__}: {e}"
+            bar.update(1)
+    bar.close()
+    for root, err in bad.items():
+        print(f"[experiments] dataset {root} failed: {err}", file=sys.stderr, flush=True)
+    return bad
 
 
 def _dataset_complete(gen: GenerationConfig) -> bool:

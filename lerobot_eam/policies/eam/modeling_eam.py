@@ -45,6 +45,18 @@ class EAMPolicy(PreTrainedPolicy):
         self.reset()
 
     # -- LeRobot API -----------------------------------------------------------------------------
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        # Always strict: LeRobot loads with strict=False, which would silently keep random weights
+        # for any tensor missing from a truncated or mismatched checkpoint.
+        try:
+            return super()._load_as_safetensor(model, model_file, map_location, strict=True)
+        except Exception as e:
+            raise RuntimeError(
+                f"cannot load EAM weights from {model_file}: {e}\nThe file is corrupt, or was saved "
+                "for another backbone / width / depth than its config.json describes."
+            ) from e
+
     def get_optim_params(self):
         return self.parameters()
 

@@ -1,0 +1,111 @@
+"""CLI: ``python -m lerobot_eam.experiments {run,report,list}``.
+
+    python -m lerobot_eam.experiments list
+    python -m lerobot_eam.experiments run configs/experiments/sample_sizes.json [--quick] [--jobs 2] [--out results]
+    python -m lerobot_eam.experiments run sample_sizes --quick          # a bare name means configs/experiments/<name>.json
+    python -m lerobot_eam.experiments report sample_sizes [--quick]      # re-aggregate run JSONs, run nothing
+
+Exit status: 0 when every run finished, 1 when some failed (their JSONs are missing, so a re-run
+retries them), 2 for a bad config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+from lerobot_eam.experiments.config import ConfigError, ExperimentConfig, load_config  # noqa: E402
+from lerobot_eam.pipeline import REPO_ROOT  # noqa: E402
+
+CONFIG_DIR = REPO_ROOT / "configs" / "experiments"
+
+
+def resolve_config(arg: str) -> Path:
+    """A config path, or the name of a file in ``configs/experiments/``."""
+    p = Path(arg)
+    if p.suffix == ".json" or p.exists():
+        return p
+    candidate = CONFIG_DIR / f"{arg}.json"
+    if candidate.exists():
+        return candidate
+    known = ", ".join(sorted(q.stem for q in CONFIG_DIR.glob("*.json")))
+    raise ConfigError(f"no experiment config {arg!r}: not a file and not one of {known}")
+
+
+def _load(arg: str, quick: bool) -> ExperimentConfig:
+    cfg = load_config(resolve_config(arg))
+    return cfg.for_quick() if quick else cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="python -m lerobot_eam.experiments", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="generate, train, evaluate (resumable) and report one experiment")
+    run.add_argument("config", help="path to a JSON config, or a name in configs/experiments/")
+    run.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes, results in <out>/<name>_quick/")
+    run.add_argument("--jobs", type=int, default=1, help="parallel processes for datasets and runs (OMP threads = cores / jobs)")
+    run.add_argument("--out", default="results", help="results root (default: results)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    rep = sub.add_parser("report", help="re-aggregate existing run JSONs into table.md, plots and results_section.md")
+    rep.add_argument("config")
+    rep.add_argument("--quick", action="store_true")
+    rep.add_argument("--out", default="results")
+    lst = sub.add_parser("list", help="the experiment configs and how many of their runs are finished")
+    lst.add_argument("--out", default="results")
+    args = ap.parse_args(argv)
+
+    try:
+        if args.command == "list":
+            return _list(Path(args.out))
+        cfg = _load(args.config, args.quick)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    if args.command == "report":
+        from lerobot_eam.experiments.report import write_report
+
+        out = write_report(cfg, Path(args.out).resolve() / cfg.results_name)
+        print(f"[experiments] {cfg.results_name}: {out['runs']} run JSON(s) -> {out['table']}, {out['section']}")
+        print(out["table"].read_text())
+        return 0
+
+    if args.jobs < 1:
+        print("error: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    from lerobot_eam.experiments.runner import run_experiment
+
+    command = "python -m lerobot_eam.experiments " + shlex.join(argv)
+    summary = run_experiment(cfg, out=args.out, jobs=args.jobs, command=command, progress=not args.no_progress)
+    return 1 if summary.failed else 0
+
+
+def _list(out: Path) -> int:
+    from lerobot_eam.experiments.runner import ExperimentPaths, is_finished, plan_units
+
+    for path in sorted(CONFIG_DIR.glob("*.json")):
+        try:
+            cfg = load_config(path)
+        except ConfigError as e:
+            print(f"{path.stem:14s} INVALID: {e}")
+            continue
+        for c in (cfg, cfg.for_quick()):
+            paths = ExperimentPaths.of(c, out)
+            units = plan_units(c)
+            done = sum(is_finished(c, u, paths) for u in units)
+            tag = "quick" if c.quick_mode else "full"
+            print(f"{c.results_name:20s} {tag:5s} {done:3d}/{len(units):3d} runs finished  "
+                  f"[{len(c.datasets)} datasets x {len(c.models)} models x {c.replicates} reps; {len(c.tests)} tests]"
+                  + (f"  thesis {cfg.thesis_section}: {cfg.title}" if not c.quick_mode else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

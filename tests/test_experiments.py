@@ -1,0 +1,271 @@
+"""The experiment plumbing (python -m lerobot_eam.experiments): configs, resumable runs, aggregation."""
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from lerobot_eam.experiments import ConfigError, load_config, parse_config
+from lerobot_eam.experiments.__main__ import main
+from lerobot_eam.experiments.analysis import equivariance_scores
+from lerobot_eam.experiments.report import summarize, write_report
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = sorted((REPO_ROOT / "configs" / "experiments").glob("*.json"))
+RECT = {"object": "rect", "rotation": "none", "region": "full", "distractors": 0}
+
+
+def tiny_config(name: str = "tiny") -> dict:
+    """The smallest real experiment: 2 locations, 3 training steps, 1 test episode, 2 replicates."""
+    return {
+        "name": name,
+        "title": "Tiny",
+        "thesis_section": "test",
+        "description": "plumbing test",
+        "replicates": 2,
+        "eval_episodes": 1,
+        "eval_batch_size": 1,
+        "datasets": [{"name": "rect2", "num_locations": 2, "env": dict(RECT)}],
+        "models": [{"name": "unet", "policy": "eam", "args": {"backbone": "unet"}, "steps": 3, "batch_size": 4}],
+        "tests": [{"name": "vertical", "env": {"rotation": "none"}}],
+        "thesis": [{"dataset": "rect2", "model": "unet", "test": "vertical", "value": 97.0, "source": "thesis Table 8.1"}],
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# config parsing
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_shipped_configs_parse_and_follow_the_thesis_protocol(path):
+    cfg = load_config(path)
+    assert cfg.name == path.stem  # results/<name>/ matches the file name
+    assert cfg.replicates == 4 and cfg.eval_episodes == 50
+    quick = cfg.for_quick()
+    assert quick.results_name == f"{cfg.name}_quick" and quick.replicates == 1
+    assert all(d.num_locations <= 3 for d in quick.datasets) and all(m.steps <= 10 for m in quick.models)
+
+
+def test_the_five_experiments_are_shipped():
+    assert {p.stem for p in CONFIGS} >= {"sample_sizes", "translation", "rotation", "distractors", "vs_act"}
+
+
+def test_translation_config_carries_the_thesis_table_8_1():
+    cfg = load_config(REPO_ROOT / "configs" / "experiments" / "translation.json")
+    got = {(r.dataset, r.model): r.value for r in cfg.thesis}
+    assert got == {("cube_lower20", "unet"): 97.0, ("rect_lower20", "unet"): 92.0,
+                   ("cube_lower20", "D4"): 96.5, ("rect_lower20", "D4"): 90.0}
+    assert all(cfg.dataset(d).env["region"] == "lower20" for d, _ in got)
+
+
+def test_act_config_is_offline_and_reduced():
+    act = load_config(REPO_ROOT / "configs" / "experiments" / "vs_act.json").model("act")
+    assert act.policy == "act" and act.args["pretrained_backbone_weights"] is None
+    assert act.args["chunk_size"] == act.args["n_action_steps"] == 20
+
+
+@pytest.mark.parametrize(
+    "mutate, where",
+    [
+        (lambda c: c.update(replicatez=4), "top level"),
+        (lambda c: c["models"][0].update(stepz=3), "models[0]"),
+        (lambda c: c["datasets"][0]["env"].update(colour="red"), "datasets[0]"),
+        (lambda c: c["tests"][0]["env"].update(episode_log="x.jsonl"), "tests[0]"),
+    ],
+)
+def test_unknown_keys_are_errors_that_name_the_key_and_its_place(mutate, where):
+    data = tiny_config()
+    mutate(data)
+    with pytest.raises(ConfigError) as e:
+        parse_config(data, "tiny.json")
+    msg = str(e.value)
+    assert msg.startswith("tiny.json: ") and where in msg
+    assert any(k in msg for k in ("replicatez", "stepz", "colour", "episode_log"))
+
+
+@pytest.mark.parametrize(
+    "mutate, words",
+    [
+        (lambda c: c["tests"][0]["env"].update(rotation="45"), ["rotation", "'45'"]),
+        (lambda c: c.update(replicates=0), ["replicates", ">= 1"]),
+        (lambda c: c["models"][0].update(steps="400"), ["models[0].steps", "integer"]),
+        (lambda c: c["models"][0]["args"].update(backbone="C7x"), ["backbone"]),
+        (lambda c: c["thesis"][0].update(model="D4"), ["thesis[0].model", "'D4'"]),
+        (lambda c: c["models"].append({"name": "act", "policy": "act", "steps": 3}), ["pretrained_backbone_weights"]),
+        (lambda c: c["datasets"][0].update(num_locations=0), ["datasets[0]", "num_locations"]),
+    ],
+)
+def test_bad_values_are_errors_that_say_what_is_wrong(mutate, words):
+    data = tiny_config()
+    mutate(data)
+    with pytest.raises(ConfigError) as e:
+        parse_config(data, "tiny.json")
+    for w in words:
+        assert w in str(e.value), (w, str(e.value))
+
+
+def test_cli_reports_a_bad_config_with_exit_status_2(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**tiny_config(), "stepz": 1}))
+    assert main(["run", str(bad), "--out", str(tmp_path / "results")]) == 2
+    assert "stepz" in capsys.readouterr().err
+    assert not (tmp_path / "results").exists()  # nothing ran
+
+
+# ---------------------------------------------------------------------------------------------
+# a real tiny experiment, run twice
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    base = tmp_path_factory.mktemp("exp")
+    cfg_path = base / "tiny.json"
+    cfg_path.write_text(json.dumps(tiny_config()))
+    out = base / "results"
+    rc = main(["run", str(cfg_path), "--jobs", "2", "--out", str(out), "--no-progress"])
+    return cfg_path, out, rc
+
+
+def test_a_run_writes_one_json_per_replicate_with_metrics_wall_times_and_paths(tiny_run):
+    _, out, rc = tiny_run
+    assert rc == 0
+    runs = {p.stem: json.loads(p.read_text()) for p in (out / "tiny" / "runs").glob("*.json")}
+    assert set(runs) == {"rect2__unet__r0", "rect2__unet__r1"}
+    for r in runs.values():
+        ev = r["tests"]["vertical"]
+        assert ev["n"] == 1 and 0 <= ev["is_reached_pct"] <= 100 and 0 <= ev["is_success_pct"] <= 100
+        assert r["wall_s"] > 0 and r["model"]["train_s"] > 0 and ev["eval_s"] > 0
+        # the final checkpoint, never a selected one
+        assert r["model"]["checkpoint"].endswith("checkpoints/last/pretrained_model")
+        assert Path(r["model"]["checkpoint"], "model.safetensors").exists()
+        assert Path(r["dataset"]["root"]).is_dir() and r["dataset"]["episodes"] == 2
+        assert r["threads"] == "1"  # 2 jobs on 2 cores: one thread each (and OMP_NUM_THREADS=1 caps it anyway)
+
+
+def test_replicates_have_their_own_dataset_training_and_eval_seeds(tiny_run):
+    _, out, _ = tiny_run
+    r0, r1 = (json.loads((out / "tiny" / "runs" / f"rect2__unet__r{k}.json").read_text()) for k in (0, 1))
+    assert r0["dataset"]["seed"] != r1["dataset"]["seed"] and r0["dataset"]["root"] != r1["dataset"]["root"]
+    assert r0["model"]["seed"] != r1["model"]["seed"]
+    assert r0["tests"]["vertical"]["seeds"] != r1["tests"]["vertical"]["seeds"]
+    assert r0["tests"]["vertical"]["env"] == {**RECT, "rotation": "none"}
+
+
+def test_a_rerun_skips_every_finished_run(tiny_run, capsys):
+    cfg_path, out, _ = tiny_run
+    runs = sorted((out / "tiny" / "runs").glob("*.json"))
+    mtimes = [p.stat().st_mtime_ns for p in runs]
+    evals = sorted((out / "tiny" / "eval").rglob("eval_info.json"))
+    eval_mtimes = [p.stat().st_mtime_ns for p in evals]
+    capsys.readouterr()
+    assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "2 runs, 0 to run, 2 finished (skipped)" in text and "ran 0, skipped 2, failed 0" in text
+    assert [p.stat().st_mtime_ns for p in runs] == mtimes
+    assert [p.stat().st_mtime_ns for p in evals] == eval_mtimes
+    manifest = json.loads((out / "tiny" / "manifest.json").read_text())
+    assert [len(i["ran"]) for i in manifest["invocations"]] == [2, 0]
+
+
+def test_a_run_reports_table_plots_and_a_results_section(tiny_run):
+    _, out, _ = tiny_run
+    exp = out / "tiny"
+    table = (exp / "table.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| rect2 | unet | vertical |"))
+    assert "| 97 |" in row  # the thesis number beside ours
+    assert (exp / "reached.png").read_bytes()[:4] == b"\x89PNG"
+    section = (exp / "results_section.md").read_text()
+    assert "python -m lerobot_eam.experiments run" in section and "2 cores" in section
+    assert "![reached](" in section and "Wall time:" in section
+
+
+def test_report_reaggregates_without_running_anything(tiny_run, capsys):
+    cfg_path, out, _ = tiny_run
+    before = sorted(p.stat().st_mtime_ns for p in (out / "tiny" / "runs").glob("*.json"))
+    assert main(["report", str(cfg_path), "--out", str(out)]) == 0
+    assert "2 run JSON(s)" in capsys.readouterr().out
+    assert sorted(p.stat().st_mtime_ns for p in (out / "tiny" / "runs").glob("*.json")) == before
+
+
+# ---------------------------------------------------------------------------------------------
+# aggregation over synthetic replicates
+# ---------------------------------------------------------------------------------------------
+def _synthetic_run(replicate: int, reached: float, lifted: float, train_s: float) -> dict:
+    return {
+        "run_id": f"rect2__unet__r{replicate}", "replicate": replicate, "wall_s": 10.0,
+        "machine": {"node": "testnode", "cores": 2, "machine": "x86_64"},
+        "dataset": {"name": "rect2"}, "model": {"name": "unet", "train_s": train_s},
+        "tests": {"vertical": {"n": 50, "is_reached_pct": reached, "is_success_pct": lifted, "eval_s": 5.0}},
+        "analysis": {},
+    }
+
+
+def test_aggregation_gives_mean_sample_std_and_range_over_replicates_beside_the_thesis(tmp_path):
+    data = tiny_config("agg")
+    data["replicates"] = 3
+    cfg = parse_config(data)
+    exp = tmp_path / "agg"
+    for k, (reached, lifted) in enumerate([(90.0, 80.0), (94.0, 84.0), (98.0, 88.0)]):
+        path = exp / "runs" / f"rect2__unet__r{k}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(_synthetic_run(k, reached, lifted, 100.0 + k)))
+    out = write_report(cfg, exp)
+    (row,) = out["rows"]
+    assert row["is_reached"] == {"n": 3, "mean": 94.0, "std": 4.0, "min": 90.0, "max": 98.0}
+    assert row["is_success"]["mean"] == pytest.approx(84.0)
+    line = next(x for x in out["table"].read_text().splitlines() if x.startswith("| rect2 | unet | vertical |"))
+    assert "94.0 ± 4.0 [90.0, 98.0]" in line and "| 97 |" in line and "84.0 ± 4.0 [80.0, 88.0]" in line and "3/3 x 50" in line
+    assert (exp / "reached.png").stat().st_size > 0 and (exp / "success.png").stat().st_size > 0
+    section = out["section"].read_text()
+    assert "testnode (x86_64, 2 cores, CPU only)" in section and "94.0 ± 4.0" in section
+
+
+def test_missing_replicates_show_as_missing_not_as_zero(tmp_path):
+    cfg = parse_config(tiny_config("partial"))  # 2 replicates expected
+    exp = tmp_path / "partial"
+    (exp / "runs").mkdir(parents=True)
+    (exp / "runs" / "rect2__unet__r0.json").write_text(json.dumps(_synthetic_run(0, 90.0, 80.0, 100.0)))
+    (row,) = write_report(cfg, exp)["rows"]
+    assert row["is_reached"]["n"] == 1 and row["is_reached"]["std"] == 0.0
+    assert "1/2 x 50" in (exp / "table.md").read_text()
+
+
+def test_summarize_ignores_unmeasured_values():
+    assert summarize([None, 3.0])["n"] == 1
+    assert summarize([])["mean"] is None
+
+
+# ---------------------------------------------------------------------------------------------
+# map-equivariance score
+# ---------------------------------------------------------------------------------------------
+def _smooth_images(n: int = 4, size: int = 32) -> torch.Tensor:
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(n, 3, size // 4, size // 4, generator=g)
+    return torch.nn.functional.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+
+
+def test_a_pointwise_map_scores_as_equivariant_at_90_and_45_degrees():
+    def pointwise(x):  # linear per pixel: commutes with rot90 and with bilinear resampling
+        return x.mean(dim=1, keepdim=True)
+
+    s = equivariance_scores(pointwise, _smooth_images(), [90, 45])
+    assert s["90"]["corr"] == pytest.approx(1.0, abs=1e-9) and s["90"]["rel_l2"] < 1e-6 and s["90"]["peak_px"] == 0.0
+    assert s["45"]["corr"] > 0.999 and s["45"]["rel_l2"] < 1e-3
+
+
+def test_a_map_tied_to_the_image_frame_scores_as_not_equivariant():
+    ramp = torch.linspace(0, 4, 32).view(1, 1, 1, 32)
+
+    def anchored(x):  # adds a fixed left-to-right ramp: rotating the input does not rotate it
+        return x.mean(dim=1, keepdim=True) + ramp
+
+    s = equivariance_scores(anchored, _smooth_images(), [90])
+    assert s["90"]["corr"] < 0.5 and s["90"]["rel_l2"] > 0.5
+
+
+def test_quick_variant_never_writes_into_the_full_results(tmp_path):
+    from lerobot_eam.experiments.runner import ExperimentPaths
+
+    cfg = parse_config(copy.deepcopy(tiny_config()))
+    full, quick = ExperimentPaths.of(cfg, tmp_path), ExperimentPaths.of(cfg.for_quick(), tmp_path)
+    assert full.exp_dir != quick.exp_dir and full.shared != quick.shared
