@@ -103,7 +103,7 @@ def _list(out: Path) -> int:
             tag = "quick" if c.quick_mode else "full"
             print(f"{c.results_name:20s} {tag:5s} {done:3d}/{len(units):3d} runs finished  "
                   f"[{len(c.datasets)} datasets x {len(c.models)} models x {c.replicates} reps; {len(c.tests)} tests]"
-                  + (f"  thesis {cfg.thesis_section}: {cfg.title}" if not c.quick_mode else ""))
+                  + (f"  {cfg.title}" + (f" (thesis {cfg.thesis_section})" if cfg.thesis_section else "") if not c.quick_mode else ""))
     return 0
 
 

@@ -5,7 +5,9 @@
   the pixel grid, so an exactly equivariant net scores corr 1, rel. L2 0); other angles (C8's 45
   degrees) rotate disk-masked images bilinearly about the image centre and compare inside the
   disk shrunk by a margin (the resampling is not exact, so even an ideal net scores slightly
-  below 1 there).
+  below 1 there). The rotation and disk helpers are :mod:`lerobot_eam.backbones.equivariance`'s,
+  which measure the backbones at init on synthetic images; here they measure trained
+  checkpoints on rendered scenes.
 * :func:`save_map_grid`: thesis Fig. 8.5 / 8.6 / 8.9 / 8.12 style grids (rows = models,
   columns = scenes).
 * :func:`time_policies`: ``select_action`` latency on env observations, all checkpoints
@@ -24,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
+from lerobot_eam.backbones.equivariance import disk_mask, rotate_bilinear
 from lerobot_eam.experiments.config import EquivarianceSpec, ExperimentConfig, env_config
 
 
@@ -79,20 +81,6 @@ def load_eam(checkpoint: str | Path):
 # ---------------------------------------------------------------------------------------------
 # equivariance
 # ---------------------------------------------------------------------------------------------
-def rotate_bilinear(x: torch.Tensor, angle_rad: float) -> torch.Tensor:
-    """Rotate (B, C, H, W) about the image centre, counter-clockwise as displayed; zeros outside."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    theta = torch.tensor([[c, -s, 0.0], [s, c, 0.0]], dtype=x.dtype).expand(x.shape[0], 2, 3)
-    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
-    return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-
-
-def disk_mask(n: int, radius_px: float) -> torch.Tensor:
-    """(n, n) bool: pixel centres within ``radius_px`` of the image centre."""
-    i = torch.arange(n, dtype=torch.float64) - (n - 1) / 2
-    return torch.sqrt(i[:, None] ** 2 + i[None, :] ** 2) <= radius_px
-
-
 def _quarter_turns(angle_deg: float) -> int | None:
     q = angle_deg / 90.0
     return int(round(q)) % 4 if abs(q - round(q)) < 1e-9 else None
@@ -309,12 +297,10 @@ def run_post_analyses(cfg: ExperimentConfig, paths, threads: int) -> None:
 
 __all__ = [
     "checkpoint_equivariance",
-    "disk_mask",
     "equivariance_scores",
     "home_scenes",
     "images_to_tensor",
     "load_policy",
-    "rotate_bilinear",
     "run_post_analyses",
     "save_map_grid",
     "time_policies",

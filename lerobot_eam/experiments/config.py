@@ -9,7 +9,7 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
 
     {
       "name": "sample_sizes",               # results go to results/<name>/ (--quick: <name>_quick/)
-      "title": "...", "thesis_section": "8.2, Fig. 8.4", "description": "...",
+      "title": "...", "thesis_section": "8.2, Fig. 8.4" (or "" if not a thesis experiment), "description": "...",
       "replicates"?: 4,                     # independent datasets + models per cell (thesis 8.1)
       "eval_episodes"?: 50,                 # lerobot-eval episodes per test condition and replicate
       "eval_batch_size"?: 2,                # lerobot-eval --eval.batch_size

@@ -355,7 +355,7 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     eq_rows = aggregate_equivariance(cfg, runs)
     timing = _read_json(exp_dir / "analysis" / "timing.json")
     body = render_table(cfg, rows, eq_rows, timing)
-    heading = f"# {cfg.title} (thesis {cfg.thesis_section})" + (" — QUICK smoke run, not a result" if cfg.quick_mode else "")
+    heading = f"# {_title(cfg)}" + (" — QUICK smoke run, not a result" if cfg.quick_mode else "")
     table = exp_dir / "table.md"
     exp_dir.mkdir(parents=True, exist_ok=True)
     table.write_text(heading + "\n\n" + body)
@@ -372,6 +372,10 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     section = render_results_section(cfg, exp_dir, body, plots, map_files, runs)
     return {"table": table, "plots": plots, "maps": map_files, "section": section, "rows": rows,
             "equivariance": eq_rows, "runs": len(runs)}
+
+
+def _title(cfg: ExperimentConfig) -> str:
+    return f"{cfg.title} (thesis {cfg.thesis_section})" if cfg.thesis_section else cfg.title
 
 
 def _link(path: Path, link_base: Path) -> str:
@@ -397,7 +401,7 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
     machines = {(i["machine"]["node"], i["machine"]["cores"], i["machine"]["machine"]) for i in inv}
     machines |= {(r["machine"]["node"], r["machine"]["cores"], r["machine"]["machine"]) for r in runs}
     run_wall = sum(r.get("wall_s") or 0.0 for r in runs)
-    lines = [f"## {cfg.title} (thesis {cfg.thesis_section})" + (" — QUICK smoke run" if cfg.quick_mode else ""), ""]
+    lines = [f"## {_title(cfg)}" + (" — QUICK smoke run" if cfg.quick_mode else ""), ""]
     if inv:
         cmds = sorted({i["command"] for i in inv})
         wall = sum(i["wall_s"] for i in inv)

@@ -395,8 +395,12 @@ def run_unit(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths, async_en
             tests[test.name] = ensure_eval(cfg, unit, test, Path(train["checkpoint"]), paths, async_envs)
     analysis = {}
     if cfg.equivariance is not None and model.policy == "eam":
+        import torch
+
         from lerobot_eam.experiments.analysis import checkpoint_equivariance
 
+        # torch may have been imported before OMP_NUM_THREADS was set for this job.
+        torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS") or 1))
         analysis["equivariance"] = checkpoint_equivariance(
             Path(train["checkpoint"]), [test_env(dataset_spec, t) for t in cfg.tests], cfg.equivariance, SCENE_SEED
         )
@@ -406,6 +410,13 @@ def run_unit(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths, async_en
         "run_id": unit.run_id,
         "unit_key": key,
         "replicate": unit.replicate,
+        "config": {
+            "tests": [dataclasses.asdict(t) for t in cfg.tests],
+            "evaluate": cfg.evaluate,
+            "eval_episodes": cfg.eval_episodes,
+            "eval_batch_size": cfg.eval_batch_size,
+            "equivariance": dataclasses.asdict(cfg.equivariance) if cfg.equivariance else None,
+        },
         "dataset": {"name": dataset_spec.name, "spec": dataclasses.asdict(dataset_spec), **dataset},
         "model": {"name": model.name, "spec": dataclasses.asdict(model), **train},
         "tests": tests,
