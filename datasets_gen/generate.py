@@ -259,7 +259,7 @@ def _record_episode(env: PandaGraspEnv, ds, cfg: GenerationConfig, loc: int, gra
                 "grasp": grasp_idx,
                 "attempt": attempt,
                 "env_seed": location_seed,
-                "target_pose": [round(float(v), 6) for v in env._target_pose],
+                "target_pose": [round(float(v), 6) for v in env.target_pose],
                 "grasp_target": [round(float(v), 6) for v in grasp],
             }
         record["failed_attempts"] += 1

@@ -27,7 +27,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 EVAL_SEED = 1000  # lerobot-eval's default seed: episode i uses seed EVAL_SEED + i
 
 
-def _bin(name: str) -> str:
+def lerobot_bin(name: str) -> str:
+    """Path of a console script (``lerobot-train``...) of the running interpreter's venv."""
     candidate = Path(sys.executable).parent / name
     return str(candidate) if candidate.exists() else name
 
@@ -80,13 +81,17 @@ def seeded_episodes(log_path: Path) -> list[dict]:
     return sorted((r for r in recs if r["seed"] is not None), key=lambda r: r["seed"])
 
 
-def compose_overlays(eval_dir: Path, episodes: list[dict], workspace, count: int = 4) -> list[Path]:
-    """Redraw the policy's first overlays with the true object centre from the env log."""
+def compose_overlays(eval_dir: Path, episodes: list[dict], workspace, count: int = 4, start_seed: int = EVAL_SEED) -> list[Path]:
+    """Redraw the policy's first overlays with the true object centre from the env log.
+
+    Overlay ``i`` is the ``i``-th decode of the eval, i.e. the episode with seed ``start_seed + i``
+    (the ``--seed`` lerobot-eval ran with).
+    """
     by_seed = {r["seed"]: r for r in episodes}
     out = []
     for i in range(count):
         npz = eval_dir / "overlays" / f"overlay_{i:04d}.npz"
-        rec = by_seed.get(EVAL_SEED + i)
+        rec = by_seed.get(start_seed + i)
         if not npz.exists() or rec is None:
             break
         d = np.load(npz)
@@ -143,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                 import shutil
 
                 shutil.rmtree(train_dir)  # an unfinished run: lerobot-train refuses an existing dir
-            cmd = [_bin("lerobot-train")]
+            cmd = [lerobot_bin("lerobot-train")]
             cmd += [f"--config_path={config_path}"] if config_path.exists() else ["--policy.type=eam", f"--policy.backbone={bb}"]
             cmd += [
                 f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--output_dir={train_dir}",
@@ -160,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
                 shutil.rmtree(eval_dir)
             cmd = [
-                _bin("lerobot-eval"), f"--policy.path={ckpt}", "--env.type=eam_panda", f"--env.object={args.object}",
+                lerobot_bin("lerobot-eval"), f"--policy.path={ckpt}", "--env.type=eam_panda", f"--env.object={args.object}",
                 f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=2", f"--output_dir={eval_dir}",
                 f"--env.episode_log={eval_dir / 'episodes.jsonl'}", f"--policy.overlay_dir={eval_dir / 'overlays'}",
                 f"--seed={EVAL_SEED}",

@@ -382,6 +382,11 @@ class PandaGraspEnv(gym.Env):
             return hx - 0.01, hy - 0.005
         return hx - 0.005, hy - 0.005
 
+    @property
+    def target_pose(self) -> np.ndarray:
+        """[x, y, yaw] of the target as placed at reset (base frame, m, rad)."""
+        return self._target_pose.copy()
+
     def target_pose_now(self) -> np.ndarray:
         """Current [x, y, z, yaw] of the target (base frame, m, rad)."""
         pos = self.data.xpos[self._target_body]

@@ -53,8 +53,7 @@ from lerobot_eam.experiments.config import (
     TestSpec,
     env_config,
 )
-from lerobot_eam.pipeline import EVAL_SEED, REPO_ROOT, compose_overlays, run_logged, seeded_episodes
-from lerobot_eam.pipeline import _bin as lerobot_bin
+from lerobot_eam.pipeline import EVAL_SEED, REPO_ROOT, compose_overlays, lerobot_bin, run_logged, seeded_episodes
 
 SCENE_SEED = 50_000  # map analyses render scenes from seeds SCENE_SEED + i (disjoint from eval seeds)
 OVERLAYS_PER_EVAL = 2
@@ -340,9 +339,10 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
     lifted = sum(bool(r["is_success"]) for r in episodes)
     overlays = []
     if model.policy == "eam":
-        # compose_overlays looks episodes up by EVAL_SEED + i: shift this replicate's seeds onto that.
-        shifted = [{**r, "seed": r["seed"] - seed + EVAL_SEED} for r in episodes]
-        overlays = [str(p) for p in compose_overlays(eval_dir, shifted, env_config(env, "test env").workspace, OVERLAYS_PER_EVAL)]
+        overlays = [
+            str(p)
+            for p in compose_overlays(eval_dir, episodes, env_config(env, "test env").workspace, OVERLAYS_PER_EVAL, start_seed=seed)
+        ]
     return {
         "env": env,
         "seeds": [seed, seed + n - 1],
