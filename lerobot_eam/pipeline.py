@@ -172,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
             ]
             eval_s = run_logged(cmd, out / "logs" / f"eval_{tag}.log", f"eval {bb}")
         info = json.loads(info_path.read_text())
+        summary_path = eval_dir / "summary.json"
+        if summary_path.exists():  # stages skipped on this run: keep the times measured when they ran
+            previous = json.loads(summary_path.read_text())
+            train_s = train_s if train_s is not None else previous.get("train_s")
+            eval_s = eval_s if eval_s is not None else previous.get("eval_s")
         episodes = seeded_episodes(eval_dir / "episodes.jsonl")
         n = len(episodes)
         reached = sum(r["is_reached"] for r in episodes)
@@ -186,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
             "eval_s": eval_s,
         })
         overlays[bb] = compose_overlays(eval_dir, episodes, env_cfg.workspace)
-        (eval_dir / "summary.json").write_text(json.dumps(rows[-1], indent=1))
+        summary_path.write_text(json.dumps(rows[-1], indent=1))
 
     total_s = time.time() - t_start
     lines = [
@@ -205,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|",
     ]
     for r in rows:
-        fmt = lambda v: "reused" if v is None else f"{v:.0f}"  # noqa: E731
+        fmt = lambda v: "n/a" if v is None else f"{v:.0f}"  # noqa: E731
         lines.append(
             f"| {r['backbone']} | {r['is_success_pct']:.0f}% ({r['n']} ep) | {r['is_reached_pct']:.0f}% | "
             f"{r['pc_success_lerobot']:.0f}% | {fmt(r['train_s'])} | {fmt(r['eval_s'])} |"
