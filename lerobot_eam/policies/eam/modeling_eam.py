@@ -79,7 +79,9 @@ class EAMPolicy(PreTrainedPolicy):
         if key not in batch:
             raise KeyError(
                 f"training batch has no {key!r} (the grasp label); found {sorted(batch)}. Datasets from "
-                "`python -m datasets_gen` have it; the EAM pre-processor carries it through"
+                "`python -m datasets_gen` have it and the EAM pre-processor carries it through, but with "
+                "`lerobot-train --resume=true` LeRobot reloads the pre-processor with its default batch "
+                "converter, which drops it: start a fresh training run instead (known limitation)"
             )
         label_xy = batch[key][..., :2].to(torch.float32)
         if label_xy.ndim == 3:  # (B, T, 4) if a delta window was requested
