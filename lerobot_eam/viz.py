@@ -48,12 +48,7 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
                 ax.set_ylabel(f"episode {row}")
             ax.set_title(f"t={int(item['frame_index'])}", fontsize=8)
     fig.suptitle(f"{repo_id}: top camera; x = expert grasp target (frame 0)", fontsize=10)
-    fig.tight_layout()
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=110)
-    plt.close(fig)
-    return out_path
+    return _save(fig, out_path, dpi=110)
 
 
 def _workspace_from_dataset(ds) -> Workspace:
@@ -104,9 +99,13 @@ def save_map_overlay(
         ax.set_yticks([])
     if title:
         fig.suptitle(title, fontsize=9)
+    return _save(fig, path, dpi=90)
+
+
+def _save(fig, path: str | Path, dpi: int) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

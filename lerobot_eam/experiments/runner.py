@@ -193,16 +193,18 @@ def ensure_dataset(gen: GenerationConfig, paths: ExperimentPaths, progress: bool
     sidecar = root.with_name(root.name + ".json")
     with locked(paths.locks, root.name):
         record = read_generation_record(root) if root.exists() else None
-        if record is not None and len(record["episodes"]) >= gen.num_episodes:
-            meta = read_json(sidecar) or {}
-            reused = True
-        else:
-            t0 = time.time()
+        reused = record is not None and len(record["episodes"]) >= gen.num_episodes
+        if not reused:
             print(f"[experiments] generating {gen.num_episodes} demonstrations -> {root}", flush=True)
-            record = generate(gen, resume=root.exists(), progress=progress)
+        t0 = time.time()
+        # Always through generate(): it returns a complete dataset as is, completes a partial one
+        # and refuses one made with other parameters (a count check alone would reuse stale data).
+        record = generate(gen, resume=root.exists(), progress=progress and not reused)
+        if reused:
+            meta = read_json(sidecar) or {}
+        else:
             meta = {"generation_s": round(time.time() - t0, 1), "machine": machine_info()}
             write_json(sidecar, meta)
-            reused = False
     return {
         "repo_id": gen.repo_id,
         "root": str(root),
