@@ -85,8 +85,7 @@ def derive_seed(*parts: int) -> int:
 def dataset_features(env_cfg: PandaGraspConfig, video: bool) -> dict:
     n = env_cfg.image_size
     img = {"dtype": "video" if video else "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]}
-    cams = ["top"] + (["top_home"] if env_cfg.home_camera else []) + (["wrist"] if env_cfg.wrist_camera else [])
-    feats = {f"observation.images.{c}": dict(img) for c in cams}
+    feats = {f"observation.images.{c}": dict(img) for c in env_cfg.camera_names}
     feats["observation.state"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     feats["action"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.

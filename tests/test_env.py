@@ -75,6 +75,25 @@ def test_reset_with_the_same_seed_reproduces_images_and_rollouts(cube_env):
     assert not np.array_equal(f1[0], f3[0]), "different seeds should place the object differently"
 
 
+def test_without_the_live_camera_an_episode_is_the_same_minus_its_live_frames(cube_env):
+    """``live_camera=False`` (how experiments evaluate EAM) changes what is observed, not what happens."""
+    actions = [np.array([0.45, 0.05, 0.1, 0.2, 0.0], np.float32)] * 3 + [np.array([0.45, 0.05, 0.1, 0.2, 1.0], np.float32)] * 2
+    blind = PandaGraspEnv(PandaGraspConfig(object="cube", live_camera=False))
+    try:
+        assert set(blind.observation_space["pixels"].spaces) == {"top_home"}
+        obs_b, _ = blind.reset(seed=3)
+        obs_l, _ = cube_env.reset(seed=3)
+        np.testing.assert_array_equal(obs_b["pixels"]["top_home"], obs_l["pixels"]["top_home"])
+        for a in actions:
+            obs_b, *_ = blind.step(a)
+            obs_l, *_ = cube_env.step(a)
+            assert set(obs_b["pixels"]) == {"top_home"}
+            np.testing.assert_array_equal(obs_b["agent_pos"], obs_l["agent_pos"])
+        assert blind.observation_space.contains(obs_b)
+    finally:
+        blind.close()
+
+
 def test_passes_gymnasium_env_checker():
     from gymnasium.utils.env_checker import check_env
 
@@ -126,6 +145,7 @@ def test_bad_actions_raise_clear_errors(cube_env):
         ({"region": "box:0.1,0.2,0,0.1"}, "not inside the workspace"),
         ({"region": "box:0.3,0.4"}, "custom box"),
         ({"distractors": -1}, "distractors must be"),
+        ({"live_camera": False, "home_camera": False}, "observe no image"),
     ],
 )
 def test_bad_config_raises_clear_errors(kwargs, match):

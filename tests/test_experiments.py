@@ -148,14 +148,16 @@ def test_replicates_have_their_own_dataset_training_and_eval_seeds(tiny_run):
     assert r0["dataset"]["seed"] != r1["dataset"]["seed"] and r0["dataset"]["root"] != r1["dataset"]["root"]
     assert r0["model"]["seed"] != r1["model"]["seed"]
     assert r0["tests"]["vertical"]["seeds"] != r1["tests"]["vertical"]["seeds"]
-    assert r0["tests"]["vertical"]["env"] == {**RECT, "rotation": "none"}
+    # EAM reads only the home image, so its evaluation env renders no live frames.
+    assert r0["tests"]["vertical"]["env"] == {**RECT, "rotation": "none", "live_camera": False}
 
 
 def test_a_rerun_skips_every_finished_run(tiny_run, capsys):
     cfg_path, out, _ = tiny_run
     runs = sorted((out / "tiny" / "runs").glob("*.json"))
     mtimes = [p.stat().st_mtime_ns for p in runs]
-    evals = sorted((out / "tiny" / "eval").rglob("eval_info.json"))
+    evals = sorted(out.glob("_shared*/eval/*/eval_info.json"))
+    assert len(evals) == 2 * 1  # 2 runs x 1 test, each evaluated once
     eval_mtimes = [p.stat().st_mtime_ns for p in evals]
     capsys.readouterr()
     assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0

@@ -68,6 +68,10 @@ class PandaGraspConfig(WorkspaceConfig):
         image_size: side of the square top image = action map, pixels.
         workspace_*: the workspace rectangle in the base frame, metres.
         camera_yaw_deg: yaw of the top camera about the workspace centre (thesis 8.1).
+        live_camera: return the live top image every step (key ``top``). Off, steps render
+            nothing and only ``top_home`` (rendered once, at reset) is returned: all a map
+            policy that plans once from the home view reads, and ~6x cheaper per step (offscreen
+            rendering dominates a step on CPU).
         home_camera: also return the top image taken at reset (key ``top_home``): once the arm
             moves it hides the workspace, and EAM predicts from the unoccluded home view.
         wrist_camera: also return an eye-in-hand image (key ``wrist``), same size.
@@ -88,6 +92,7 @@ class PandaGraspConfig(WorkspaceConfig):
     distractors: int = 0
     region: str = "full"
     image_size: int = 64
+    live_camera: bool = True
     home_camera: bool = True
     wrist_camera: bool = False
     fps: int = 10
@@ -112,6 +117,8 @@ class PandaGraspConfig(WorkspaceConfig):
             raise ValueError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
         if not isinstance(self.distractors, int) or self.distractors < 0 or self.distractors > 8:
             raise ValueError(f"distractors must be an integer in [0, 8], got {self.distractors!r}")
+        if not (self.live_camera or self.home_camera or self.wrist_camera):
+            raise ValueError("live_camera, home_camera and wrist_camera are all off: the env would observe no image")
         if self.image_size < 8 or self.image_size > 1024:
             raise ValueError(f"image_size must be in [8, 1024] px, got {self.image_size}")
         if self.fps <= 0 or self.physics_substeps <= 0:
@@ -120,6 +127,13 @@ class PandaGraspConfig(WorkspaceConfig):
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         self.workspace  # noqa: B018  (validates the rectangle)
         self.region_box_m()  # validates the region string
+
+    @property
+    def camera_names(self) -> list[str]:
+        """The keys of ``obs["pixels"]``, in order (datasets store them as ``observation.images.<key>``)."""
+        return (["top"] if self.live_camera else []) + (["top_home"] if self.home_camera else []) + (
+            ["wrist"] if self.wrist_camera else []
+        )
 
     @property
     def workspace(self) -> Workspace:

@@ -34,7 +34,7 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
     def __post_init__(self) -> None:
         PandaGraspConfig.__post_init__(self)
         n = self.image_size
-        cams = ["top"] + (["top_home"] if self.home_camera else []) + (["wrist"] if self.wrist_camera else [])
+        cams = self.camera_names
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(5,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(5,)),

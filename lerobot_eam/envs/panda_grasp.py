@@ -59,7 +59,7 @@ class PandaGraspEnv(gym.Env):
     """Franka Panda grasping one target box among distractors, seen by an aligned top camera.
 
     Observation (dict):
-        ``pixels``: ``{"top": uint8 (H, W, 3)}`` live top image; plus ``"top_home"`` (image taken at
+        ``pixels``: ``{"top": uint8 (H, W, 3)}`` live top image if ``config.live_camera``; plus ``"top_home"`` (image taken at
         reset, arm parked outside the view) if ``config.home_camera``; plus ``"wrist"`` if
         ``config.wrist_camera``.
         ``agent_pos``: float32 [x, y, z, yaw, gripper] of the TCP (base frame, m, rad;
@@ -140,11 +140,7 @@ class PandaGraspEnv(gym.Env):
             dtype=np.float32,
         )
         image_space = spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8)
-        cams = {"top": image_space}
-        if config.home_camera:
-            cams["top_home"] = image_space
-        if config.wrist_camera:
-            cams["wrist"] = image_space
+        cams = {c: image_space for c in config.camera_names}
         self.observation_space = spaces.Dict(
             {
                 "pixels": spaces.Dict(cams),
@@ -312,7 +308,7 @@ class PandaGraspEnv(gym.Env):
         self._ever_success = self._ever_success or self._is_success
         self._steps += 1
         terminated = bool(self._is_success and self.config.terminate_on_success)
-        obs = self._observation(self._render_camera("top"))
+        obs = self._observation(self._render_camera("top") if self.config.live_camera else None)
         return obs, float(self._is_success), terminated, False, self._info()
 
     def render(self):
@@ -353,8 +349,8 @@ class PandaGraspEnv(gym.Env):
         self._renderer.update_scene(self.data, camera)
         return self._renderer.render().copy()
 
-    def _observation(self, top: np.ndarray) -> dict:
-        pixels = {"top": top}
+    def _observation(self, top: np.ndarray | None) -> dict:
+        pixels = {"top": top} if self.config.live_camera else {}
         if self.config.home_camera:
             pixels["top_home"] = self._home_image.copy()  # a fresh array per observation (users keep them)
         if self.config.wrist_camera:

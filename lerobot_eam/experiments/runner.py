@@ -7,12 +7,12 @@ finished run (JSON present, same inputs) is skipped on a re-run.
 Layout under ``--out`` (default ``results/``)::
 
     <name>[_quick]/runs/<dataset>__<model>__r<k>.json   per-run record (config, metrics, wall times, paths)
-    <name>[_quick]/eval/<run_id>/<test>/                 lerobot-eval output, env episode log, overlays
     <name>[_quick]/logs/                                 lerobot-eval logs (and per-run logs with --jobs > 1)
     <name>[_quick]/analysis/                             map grids, latency timing (experiment specific)
     <name>[_quick]/table.md, *.png, results_section.md, manifest.json
     _shared[_quick]/datasets/<object>_n<N>_s<seed>_<hash>/   LeRobotDatasets, content addressed
     _shared[_quick]/train/<policy>_<dataset>_t<seed>_<hash>/ lerobot-train output (+ .log, .json)
+    _shared[_quick]/eval/<run_id>__<test>_<hash>/              lerobot-eval output, env episode log, overlays
 
 Datasets and checkpoints live in a cache shared by all experiments and named by a hash of
 everything that determines them, so experiments with the same cell (e.g. ``rotation`` and
@@ -301,37 +301,54 @@ def env_cli_args(env: dict) -> list[str]:
     return args
 
 
+def eval_env(model: ModelSpec, env: dict, checkpoint: Path) -> dict:
+    """The env ``model`` is evaluated in: ``env``, with the live top camera off for an EAM policy
+    that reads only the home image (it plans once from it; rendering dominates a CPU env step)."""
+    if model.policy != "eam":
+        return env
+    cfg = read_json(checkpoint / "config.json") or {}
+    if cfg.get("image_key", "observation.images.top_home") == "observation.images.top_home":
+        return {**env, "live_camera": False}
+    return env
+
+
 def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: Path, paths: ExperimentPaths,
                 async_envs: bool) -> dict:
     """One ``lerobot-eval`` of ``checkpoint`` on ``test`` (skipped if done with the same arguments).
 
+    Evaluations live in the shared cache under a hash of their arguments, so experiments that
+    evaluate one checkpoint on one test with the same seeds (``vs_act``'s EAM rows and
+    ``sample_sizes``) share one evaluation.
     Metrics come from the env's episode log: ``is_reached`` (thesis metric: TCP inside the grasp
     region when the gripper closes) and ``is_success`` (lifted and held), percent of episodes.
     """
     dataset, model = cfg.dataset(unit.dataset), cfg.model(unit.model)
-    env = test_env(dataset, test)
+    env = eval_env(model, test_env(dataset, test), checkpoint)
     seed, n = eval_seed(unit.replicate), cfg.eval_episodes
-    eval_dir = paths.exp_dir / "eval" / unit.run_id / test.name
-    log = eval_dir / "episodes.jsonl"
     # What determines the result; output paths and env vectorisation do not.
     key_args = [f"--policy.path={checkpoint}", "--env.type=eam_panda", *env_cli_args(env),
                 f"--eval.n_episodes={n}", f"--seed={seed}"]
     if model.policy == "eam":
         key_args.append(f"--policy.max_overlays={OVERLAYS_PER_EVAL}")
+    eval_name = f"{unit.run_id}__{test.name}_{digest(key_args)}"
+    eval_dir = paths.shared / "eval" / eval_name
+    log = eval_dir / "episodes.jsonl"
     request = eval_dir / "request.json"
-    previous = read_json(request)
-    if (eval_dir / "eval_info.json").exists() and previous is not None and previous.get("key_args") == key_args:
-        wall_s, reused = previous.get("wall_s"), True
-    else:
-        if eval_dir.exists():
-            shutil.rmtree(eval_dir)
-        cmd = [lerobot_bin("lerobot-eval"), *key_args, f"--eval.batch_size={min(cfg.eval_batch_size, n)}",
-               f"--eval.use_async_envs={cli_value(async_envs)}", f"--output_dir={eval_dir}", f"--env.episode_log={log}"]
-        if model.policy == "eam":
-            cmd.append(f"--policy.overlay_dir={eval_dir / 'overlays'}")
-        wall_s = run_logged(cmd, paths.exp_dir / "logs" / f"{unit.run_id}__{test.name}.eval.log", f"eval {unit.run_id} on {test.name}")
-        write_json(request, {"key_args": key_args, "cmd": cmd, "wall_s": round(wall_s, 1)})
-        reused = False
+    with locked(paths.locks, eval_name):
+        previous = read_json(request)
+        if (eval_dir / "eval_info.json").exists() and previous is not None and previous.get("key_args") == key_args:
+            wall_s, reused = previous.get("wall_s"), True
+        else:
+            if eval_dir.exists():
+                shutil.rmtree(eval_dir)
+            cmd = [lerobot_bin("lerobot-eval"), *key_args, f"--eval.batch_size={min(cfg.eval_batch_size, n)}",
+                   f"--eval.use_async_envs={cli_value(async_envs)}", f"--output_dir={eval_dir}", f"--env.episode_log={log}"]
+            if model.policy == "eam":
+                cmd.append(f"--policy.overlay_dir={eval_dir / 'overlays'}")
+            wall_s = run_logged(cmd, paths.exp_dir / "logs" / f"{unit.run_id}__{test.name}.eval.log",
+                                f"eval {unit.run_id} on {test.name}")
+            write_json(request, {"key_args": key_args, "cmd": cmd, "wall_s": round(wall_s, 1)})
+            reused = False
     info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     # lerobot-eval runs whole vector-env batches: drop episodes past n and auto-reset leftovers.
     episodes = [r for r in seeded_episodes(log) if seed <= r["seed"] < seed + n]
