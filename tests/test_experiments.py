@@ -189,6 +189,28 @@ def test_report_reaggregates_without_running_anything(tiny_run, capsys):
     assert sorted(p.stat().st_mtime_ns for p in (out / "tiny" / "runs").glob("*.json")) == before
 
 
+def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, tmp_path, capsys):
+    cfg_path, out, _ = tiny_run
+    md, docs = tmp_path / "RESULTS.md", tmp_path / "docs" / "results"
+    md.write_text("# Results\n\nkept text\n")
+    args = ["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(docs)]
+    assert main(args) == 0 and main(args) == 0  # a second publish replaces the first
+    text = md.read_text()
+    assert text.startswith("# Results\n\nkept text\n")
+    assert text.count("<!-- experiment:tiny -->") == 1 and text.count("### Tiny (thesis test)") == 1
+    assert "![reached](docs/results/tiny/reached.png)" in text  # linked to the committed copy, not results/
+    assert (docs / "tiny" / "reached.png").read_bytes()[:4] == b"\x89PNG"
+    assert "Incomplete" not in text  # both planned runs finished
+
+
+def test_publish_refuses_an_experiment_without_finished_runs(tmp_path, capsys):
+    cfg_path = tmp_path / "tiny.json"
+    cfg_path.write_text(json.dumps(tiny_config()))
+    md = tmp_path / "RESULTS.md"
+    assert main(["publish", str(cfg_path), "--out", str(tmp_path / "r"), "--results-md", str(md)]) == 2
+    assert "no finished run" in capsys.readouterr().err and not md.exists()
+
+
 # ---------------------------------------------------------------------------------------------
 # aggregation over synthetic replicates
 # ---------------------------------------------------------------------------------------------

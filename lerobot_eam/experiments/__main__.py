@@ -4,6 +4,7 @@
     python -m lerobot_eam.experiments run configs/experiments/sample_sizes.json [--quick] [--jobs 2] [--out results]
     python -m lerobot_eam.experiments run sample_sizes --quick          # a bare name means configs/experiments/<name>.json
     python -m lerobot_eam.experiments report sample_sizes [--quick]      # re-aggregate run JSONs, run nothing
+    python -m lerobot_eam.experiments publish sample_sizes               # its section (and plots) into RESULTS.md
 
 Exit status: 0 when every run finished, 1 when some failed (their JSONs are missing, so a re-run
 retries them), 2 for a bad config.
@@ -57,6 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument("config")
     rep.add_argument("--quick", action="store_true")
     rep.add_argument("--out", default="results")
+    pub = sub.add_parser("publish", help="re-aggregate, copy the plots to docs/results/<name>/ and put the section into RESULTS.md")
+    pub.add_argument("config")
+    pub.add_argument("--out", default="results")
+    pub.add_argument("--results-md", default=str(REPO_ROOT / "RESULTS.md"))
+    pub.add_argument("--docs", default=str(REPO_ROOT / "docs" / "results"))
     lst = sub.add_parser("list", help="the experiment configs and how many of their runs are finished")
     lst.add_argument("--out", default="results")
     args = ap.parse_args(argv)
@@ -64,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "list":
             return _list(Path(args.out))
-        cfg = _load(args.config, args.quick)
+        cfg = _load(args.config, getattr(args, "quick", False))
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -75,6 +81,19 @@ def main(argv: list[str] | None = None) -> int:
         out = write_report(cfg, Path(args.out).resolve() / cfg.results_name)
         print(f"[experiments] {cfg.results_name}: {out['runs']} run JSON(s) -> {out['table']}, {out['section']}")
         print(out["table"].read_text())
+        return 0
+
+    if args.command == "publish":
+        from lerobot_eam.experiments.report import publish
+        from lerobot_eam.experiments.runner import plan_units
+
+        try:
+            path = publish(cfg, Path(args.out).resolve() / cfg.results_name, Path(args.results_md), Path(args.docs),
+                           planned_runs=len(plan_units(cfg)))
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"[experiments] {cfg.name}: section written into {path}")
         return 0
 
     if args.jobs < 1:

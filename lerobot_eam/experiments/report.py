@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -371,7 +372,50 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     map_files = [Path(p) for p in maps["files"] if Path(p).exists()] if maps else []
     section = render_results_section(cfg, exp_dir, body, plots, map_files, runs)
     return {"table": table, "plots": plots, "maps": map_files, "section": section, "rows": rows,
-            "equivariance": eq_rows, "runs": len(runs)}
+            "equivariance": eq_rows, "runs": len(runs), "body": body, "run_records": runs}
+
+
+def publish(cfg: ExperimentConfig, exp_dir: str | Path, results_md: str | Path, docs_dir: str | Path,
+            planned_runs: int) -> Path:
+    """Put ``cfg``'s report into ``results_md`` (RESULTS.md): its plots and map grids are copied to
+    ``docs_dir/<name>/`` (``results/`` is not committed) and its section replaces the text between
+    ``<!-- experiment:<name> -->`` and ``<!-- /experiment:<name> -->``, or is appended.
+
+    Refuses ``--quick`` results (smoke runs are not results) and an experiment with no finished run.
+    """
+    if cfg.quick_mode:
+        raise ValueError(f"{cfg.results_name}: quick results are smoke runs, not results; publish the full experiment")
+    exp_dir, results_md, docs_dir = Path(exp_dir), Path(results_md), Path(docs_dir) / cfg.name
+    out = write_report(cfg, exp_dir)
+    if not out["runs"]:
+        raise ValueError(f"{exp_dir}: no finished run to publish (run `python -m lerobot_eam.experiments run {cfg.name}` first)")
+    if docs_dir.exists():
+        shutil.rmtree(docs_dir)  # figures of an older publish must not linger
+    docs_dir.mkdir(parents=True)
+    copies = []
+    for src in [*out["plots"], *out["maps"]]:
+        dst = docs_dir / Path(src).name
+        shutil.copy2(src, dst)
+        copies.append(dst)
+    plots, maps = copies[: len(out["plots"])], copies[len(out["plots"]):]
+    status = ("" if out["runs"] >= planned_runs else
+              f"**Incomplete: {out['runs']} of {planned_runs} runs finished**; missing cells show as dashes and "
+              "spreads cover the finished replicates only.\n\n")
+    section_path = render_results_section(cfg, exp_dir, status + out["body"], plots, maps, out["run_records"],
+                                          link_base=results_md.parent)
+    section = section_path.read_text().replace(f"## {_title(cfg)}", f"### {_title(cfg)}", 1).rstrip() + "\n"
+    begin, end = f"<!-- experiment:{cfg.name} -->", f"<!-- /experiment:{cfg.name} -->"
+    text = results_md.read_text() if results_md.exists() else ""
+    block = f"{begin}\n{section}{end}"
+    if begin in text and end in text:
+        i, j = text.index(begin), text.index(end) + len(end)
+        text = text[:i] + block + text[j:]
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    tmp = results_md.with_name(f".{results_md.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, results_md)
+    return results_md
 
 
 def _title(cfg: ExperimentConfig) -> str:
@@ -441,6 +485,7 @@ __all__ = [
     "fmt_stat",
     "load_runs",
     "plot_rates",
+    "publish",
     "render_results_section",
     "render_table",
     "summarize",
