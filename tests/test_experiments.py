@@ -203,6 +203,18 @@ def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, t
     assert "Incomplete" not in text  # both planned runs finished
 
 
+def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(tmp_path, capsys):
+    cfg_path = tmp_path / "tiny.json"
+    cfg_path.write_text(json.dumps(tiny_config()))
+    out, md = tmp_path / "results", tmp_path / "RESULTS.md"
+    assert main(["run", str(cfg_path), "--replicates", "3", "--out", str(out)]) == 2
+    assert "--replicates must be in [1, 2]" in capsys.readouterr().err
+    assert main(["run", str(cfg_path), "--replicates", "1", "--out", str(out), "--no-progress"]) == 0
+    assert [p.name for p in (out / "tiny" / "runs").glob("*.json")] == ["rect2__unet__r0.json"]
+    assert main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(tmp_path / "d")]) == 0
+    assert "Incomplete: 1 of 2 runs finished" in md.read_text()
+
+
 def test_publish_refuses_an_experiment_without_finished_runs(tmp_path, capsys):
     cfg_path = tmp_path / "tiny.json"
     cfg_path.write_text(json.dumps(tiny_config()))

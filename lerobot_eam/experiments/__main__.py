@@ -13,6 +13,7 @@ retries them), 2 for a bad config.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shlex
 import sys
@@ -54,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--jobs", type=int, default=1, help="parallel processes for datasets and runs (OMP threads = cores / jobs)")
     run.add_argument("--out", default="results", help="results root (default: results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.add_argument("--replicates", type=int, default=None,
+                     help="run only the first K replicates of every cell (a partial run: `publish` marks it incomplete; "
+                          "a later full run skips what this one finished)")
     rep = sub.add_parser("report", help="re-aggregate existing run JSONs into table.md, plots and results_section.md")
     rep.add_argument("config")
     rep.add_argument("--quick", action="store_true")
@@ -99,6 +103,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1:
         print("error: --jobs must be >= 1", file=sys.stderr)
         return 2
+    if args.replicates is not None:
+        if not 1 <= args.replicates <= cfg.replicates:
+            print(f"error: --replicates must be in [1, {cfg.replicates}] for {cfg.name}, got {args.replicates}", file=sys.stderr)
+            return 2
+        cfg = dataclasses.replace(cfg, replicates=args.replicates)
     from lerobot_eam.experiments.runner import run_experiment
 
     command = "python -m lerobot_eam.experiments " + shlex.join(argv)
