@@ -209,7 +209,9 @@ def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(
     out, md = tmp_path / "results", tmp_path / "RESULTS.md"
     assert main(["run", str(cfg_path), "--replicates", "3", "--out", str(out)]) == 2
     assert "--replicates must be in [1, 2]" in capsys.readouterr().err
-    assert main(["run", str(cfg_path), "--replicates", "1", "--out", str(out), "--no-progress"]) == 0
+    assert main(["run", str(cfg_path), "--datasets", "rect9", "--out", str(out)]) == 2
+    assert "has datasets rect2" in capsys.readouterr().err
+    assert main(["run", str(cfg_path), "--replicates", "1", "--datasets", "rect2", "--out", str(out), "--no-progress"]) == 0
     assert [p.name for p in (out / "tiny" / "runs").glob("*.json")] == ["rect2__unet__r0.json"]
     assert main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(tmp_path / "d")]) == 0
     assert "Incomplete: 1 of 2 runs finished" in md.read_text()

@@ -58,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--replicates", type=int, default=None,
                      help="run only the first K replicates of every cell (a partial run: `publish` marks it incomplete; "
                           "a later full run skips what this one finished)")
+    run.add_argument("--datasets", default=None,
+                     help="comma-separated dataset names: run only their cells (a partial run, like --replicates)")
     rep = sub.add_parser("report", help="re-aggregate existing run JSONs into table.md, plots and results_section.md")
     rep.add_argument("config")
     rep.add_argument("--quick", action="store_true")
@@ -108,6 +110,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --replicates must be in [1, {cfg.replicates}] for {cfg.name}, got {args.replicates}", file=sys.stderr)
             return 2
         cfg = dataclasses.replace(cfg, replicates=args.replicates)
+    if args.datasets is not None:
+        wanted = [n for n in args.datasets.split(",") if n]
+        known = [d.name for d in cfg.datasets]
+        unknown = [n for n in wanted if n not in known]
+        if unknown or not wanted:
+            print(f"error: --datasets {args.datasets!r}: {cfg.name} has datasets {', '.join(known)}", file=sys.stderr)
+            return 2
+        quick_sets = [n for n in (cfg.quick.datasets or []) if n in wanted] or None
+        cfg = dataclasses.replace(cfg, datasets=[d for d in cfg.datasets if d.name in wanted],
+                                  thesis=[t for t in cfg.thesis if t.dataset in wanted],
+                                  quick=dataclasses.replace(cfg.quick, datasets=quick_sets))
     from lerobot_eam.experiments.runner import run_experiment
 
     command = "python -m lerobot_eam.experiments " + shlex.join(argv)
