@@ -305,6 +305,40 @@ def test_backbone_end_to_end_equivariant(name, trained):
             _check_equivariant(net, g, x, in_regular=False, out_regular=False)
 
 
+@pytest.mark.parametrize("padding_mode", ["reflect", "replicate", "circular"])
+@pytest.mark.parametrize("name", ["D4", "C8"])
+def test_non_zero_padding_keeps_equivariance_and_exports(name, padding_mode):
+    g = from_name(name)
+    net = make_backbone(name, depth=2, padding_mode=padding_mode)
+    _train_steps(net)
+    net.eval()
+    x = torch.randn(2, 3, 32, 32)
+    with torch.no_grad():
+        _check_equivariant(net, g, x, in_regular=False, out_regular=False)
+        assert rel_err(net.export()(x), net(x)) <= TOL
+
+
+@pytest.mark.parametrize("name", ["unet", "D4", "C8"])
+def test_only_zero_padding_lets_the_network_see_the_image_border(name):
+    # An empty (uniform) table: with zero padding the border is an edge the network can locate
+    # itself by (absolute position); with reflect padding every pixel looks the same.
+    torch.manual_seed(0)
+    x = torch.full((1, 3, 64, 64), 0.6)
+    with torch.no_grad():
+        zeros = make_backbone(name).eval()(x)
+        reflect = make_backbone(name, padding_mode="reflect").eval()(x)
+    def spread(y):  # relative to the map's scale
+        return float(y.max() - y.min()) / (float(y.abs().mean()) + 1.0)
+
+    assert spread(zeros) > 1e-4  # even at random init
+    assert spread(reflect) <= 2e-6  # float round-off only
+
+
+def test_unknown_padding_mode_is_refused():
+    with pytest.raises(ValueError, match="padding_mode must be one of"):
+        make_backbone("D4", padding_mode="mirror")
+
+
 def test_plain_unet_is_not_equivariant():
     # Control for the test above: the plain UNet does not commute with rot90.
     net = make_backbone("unet", depth=2).eval()

@@ -157,6 +157,7 @@ def test_bad_images_raise_clear_errors():
         ({"map_type": "gauss"}, "policy.map_type"),
         ({"loss": "bce"}, "policy.loss"),
         ({"replan": "sometimes"}, "policy.replan"),
+        ({"padding_mode": "mirror"}, "policy.padding_mode must be one of"),
     ],
 )
 def test_bad_config_values_raise(kwargs, match):

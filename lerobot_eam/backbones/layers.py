@@ -133,6 +133,14 @@ def group_filter_basis(group: Group, kernel_size: int) -> torch.Tensor:
     return torch.stack(out).contiguous()
 
 
+PADDING_MODES = ("zeros", "reflect", "replicate", "circular")
+
+
+def check_padding_mode(padding_mode: str) -> None:
+    if padding_mode not in PADDING_MODES:
+        raise ValueError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
+
+
 def _check_kernel_size(kernel_size: int) -> None:
     if not isinstance(kernel_size, int) or kernel_size < 1 or kernel_size % 2 == 0:
         raise ValueError(f"kernel_size must be an odd positive int (3, 5, ...) for 'same' padding, got {kernel_size!r}")
@@ -191,9 +199,12 @@ class _GroupConvBase(EquivariantModule):
         basis: FilterBasis,
         lead_shape: tuple[int, ...],
         fan_in_channels: int,
+        padding_mode: str = "zeros",
     ) -> None:
         super().__init__()
         _check_kernel_size(kernel_size)
+        check_padding_mode(padding_mode)
+        self.padding_mode = padding_mode
         if in_channels < 1 or out_fields < 1:
             raise ValueError(
                 f"need at least one input channel/field and one output field, got {in_channels}, {out_fields}"
@@ -229,7 +240,10 @@ class _GroupConvBase(EquivariantModule):
         expected = self.in_channels_expanded
         if x.ndim != 4 or x.shape[1] != expected:
             raise ValueError(f"{type(self).__name__} expects (B, {expected}, H, W), got {tuple(x.shape)}")
-        return F.conv2d(x, self.expanded_weight(), self.expanded_bias(), padding=self.padding)
+        if self.padding_mode == "zeros":
+            return F.conv2d(x, self.expanded_weight(), self.expanded_bias(), padding=self.padding)
+        x = F.pad(x, [self.padding] * 4, mode=self.padding_mode)
+        return F.conv2d(x, self.expanded_weight(), self.expanded_bias())
 
     @property
     def in_channels_expanded(self) -> int:
@@ -237,7 +251,8 @@ class _GroupConvBase(EquivariantModule):
 
     def export(self) -> nn.Conv2d:
         w = self.expanded_weight().detach()
-        conv = nn.Conv2d(w.shape[1], w.shape[0], self.kernel_size, padding=self.padding, bias=self.bias is not None)
+        conv = nn.Conv2d(w.shape[1], w.shape[0], self.kernel_size, padding=self.padding, bias=self.bias is not None,
+                         padding_mode=self.padding_mode)
         conv = conv.to(device=w.device, dtype=w.dtype)
         with torch.no_grad():
             conv.weight.copy_(w)
@@ -256,9 +271,12 @@ class LiftingConv(_GroupConvBase):
         in_channels: input image channels (e.g. 3 for RGB).
         out_fields: regular output fields; the output has ``out_fields * |G|`` channels.
         group: the symmetry group.
-        kernel_size: odd filter size, 'same' zero padding.
+        kernel_size: odd filter size, 'same' padding.
         bias: one learnable bias per field.
         basis: ``"free"`` (k x k taps, only for C1/C2/C4/D1/D2/D4), ``"steerable"`` or ``"auto"``.
+        padding_mode: how the 'same' padding fills the border, as ``nn.Conv2d`` names it
+            (``"zeros"``, ``"reflect"``, ``"replicate"``, ``"circular"``); all four commute with the
+            square's rotations and flips, so equivariance is kept.
     """
 
     def __init__(
@@ -269,9 +287,11 @@ class LiftingConv(_GroupConvBase):
         kernel_size: int = 3,
         bias: bool = True,
         basis: FilterBasis = "auto",
+        padding_mode: str = "zeros",
     ) -> None:
         super().__init__(
-            in_channels, out_fields, group, kernel_size, bias, basis, (out_fields, in_channels), in_channels
+            in_channels, out_fields, group, kernel_size, bias, basis, (out_fields, in_channels), in_channels,
+            padding_mode,
         )
         self.in_channels = in_channels
 
@@ -302,7 +322,7 @@ class GroupConv(_GroupConvBase):
 
     Args:
         in_fields / out_fields: regular fields in and out (channels = fields * |G|).
-        group, kernel_size, bias, basis: as in :class:`LiftingConv`.
+        group, kernel_size, bias, basis, padding_mode: as in :class:`LiftingConv`.
     """
 
     def __init__(
@@ -313,6 +333,7 @@ class GroupConv(_GroupConvBase):
         kernel_size: int = 3,
         bias: bool = True,
         basis: FilterBasis = "auto",
+        padding_mode: str = "zeros",
     ) -> None:
         super().__init__(
             in_fields,
@@ -323,6 +344,7 @@ class GroupConv(_GroupConvBase):
             basis,
             (out_fields, in_fields, group.order),
             in_fields * group.order,
+            padding_mode,
         )
         self.in_fields = in_fields
 

@@ -45,6 +45,7 @@ from .layers import (
     GroupConv,
     GroupPool,
     LiftingConv,
+    check_padding_mode,
     export_module,
 )
 
@@ -85,7 +86,11 @@ class EAMBackbone(nn.Module):
         base_width: plain: channels of the first level; G-CNN: regular fields of the first level
             (``base_width * |G|`` channels). ``None`` -> :func:`default_base_width` (16 channels).
         depth: number of 2x2 down-sampling levels (the bottleneck works at ``H / 2**depth``).
-        kernel_size: odd conv size (3 or 5), 'same' zero padding.
+        kernel_size: odd conv size (3 or 5), 'same' padding.
+        padding_mode: how that padding fills the border (``nn.Conv2d``'s names). ``"zeros"`` (the
+            thesis' CNNs) makes the image border visible on any background, so a network can learn
+            absolute positions from it; ``"reflect"`` / ``"replicate"`` hide it on a uniform table,
+            which keeps the map translation-equivariant away from the training positions.
         group_pool: ``"max"`` or ``"mean"`` over the group axis before the 1x1 head (G-CNN only).
         upsample: ``"bilinear"`` (``align_corners=False``) or ``"nearest"``.
         basis: filter parametrisation of the group convs (``"auto"``: free k x k taps when every
@@ -104,9 +109,11 @@ class EAMBackbone(nn.Module):
         group_pool: Literal["max", "mean"] = "max",
         upsample: Literal["bilinear", "nearest"] = "bilinear",
         basis: FilterBasis = "auto",
+        padding_mode: str = "zeros",
     ) -> None:
         super().__init__()
         group = _parse_name(name)
+        check_padding_mode(padding_mode)
         if base_width is None:
             base_width = default_base_width(name)
         if not isinstance(in_channels, int) or in_channels < 1:
@@ -123,6 +130,7 @@ class EAMBackbone(nn.Module):
         self.base_width = base_width
         self.depth = depth
         self.kernel_size = kernel_size
+        self.padding_mode = padding_mode
         self.exported = False
         widths = [base_width * 2**level for level in range(depth + 1)]
         self.widths = widths
@@ -131,19 +139,19 @@ class EAMBackbone(nn.Module):
         def block(cin: int, cout: int, first: bool = False) -> nn.Sequential:
             if group is None:
                 return nn.Sequential(
-                    nn.Conv2d(cin, cout, k, padding=k // 2, bias=False),
+                    nn.Conv2d(cin, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
                     nn.ReLU(),
-                    nn.Conv2d(cout, cout, k, padding=k // 2, bias=False),
+                    nn.Conv2d(cout, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
                     nn.ReLU(),
                 )
             conv1 = LiftingConv if first else GroupConv
             return nn.Sequential(
-                conv1(cin, cout, group, k, bias=False, basis=basis),
+                conv1(cin, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
                 FieldReLU(),
-                GroupConv(cout, cout, group, k, bias=False, basis=basis),
+                GroupConv(cout, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
                 FieldReLU(),
             )
@@ -227,7 +235,7 @@ class EAMBackbone(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"name={self.name}, in_channels={self.in_channels}, base_width={self.base_width}, depth={self.depth}, "
-            f"kernel_size={self.kernel_size}, channels={self.channels}{', exported' if self.exported else ''}"
+            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, channels={self.channels}{', exported' if self.exported else ''}"
         )
 
 
@@ -235,7 +243,7 @@ def make_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> EAMBackbone
     """Build a backbone by name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
 
     ``kwargs``: ``base_width``, ``depth`` (default 3), ``kernel_size`` (default 3), ``group_pool``,
-    ``upsample``, ``basis`` (see :class:`EAMBackbone`).
+    ``upsample``, ``basis``, ``padding_mode`` (see :class:`EAMBackbone`).
     """
     return EAMBackbone(name, in_channels=in_channels, **kwargs)
 

@@ -39,6 +39,10 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             :func:`lerobot_eam.backbones.make_backbone`.
         base_width: first-level width (plain: channels; G-CNN: regular fields). ``None``: 16 channels.
         depth: down-sampling levels; image sides must be divisible by ``2**depth``.
+        padding_mode: conv padding, ``"zeros"`` (default, the thesis' CNNs), ``"reflect"``,
+            ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border, so
+            trained on one strip of the workspace it can tie its peak to that strip; ``"reflect"``
+            hides the border on the uniform table (see RESULTS.md, translation test).
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"l1_mse"`` (thesis Eq. 7.7) or ``"softmax_ce"`` (image-wide softmax, Transporter).
         workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1.
@@ -66,6 +70,7 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     base_width: int | None = None
     depth: int = 3
     kernel_size: int = 3
+    padding_mode: str = "zeros"
     map_type: str = "gradient"
     loss: str = "l1_mse"
     image_key: str = "observation.images.top_home"
@@ -87,12 +92,15 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         from lerobot_eam.backbones import from_name
+        from lerobot_eam.backbones.layers import PADDING_MODES
 
         if self.backbone != "unet":
             try:
                 from_name(self.backbone)
             except ValueError as e:
                 raise ValueError(f"policy.backbone must be {BACKBONES_HINT}, got {self.backbone!r}: {e}") from None
+        if self.padding_mode not in PADDING_MODES:
+            raise ValueError(f"policy.padding_mode must be one of {PADDING_MODES}, got {self.padding_mode!r}")
         if self.map_type not in MAP_TYPES:
             raise ValueError(f"policy.map_type must be one of {MAP_TYPES}, got {self.map_type!r}")
         if self.loss not in LOSSES:

@@ -36,7 +36,8 @@ class EAMPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.backbone = make_backbone(
-            config.backbone, in_channels=3, base_width=config.base_width, depth=config.depth, kernel_size=config.kernel_size
+            config.backbone, in_channels=3, base_width=config.base_width, depth=config.depth, kernel_size=config.kernel_size,
+            padding_mode=config.padding_mode,
         )
         self.workspace = config.workspace()
         self.schedule = config.schedule.scaled_to_fps(config.fps)
