@@ -94,6 +94,29 @@ def test_without_the_live_camera_an_episode_is_the_same_minus_its_live_frames(cu
         blind.close()
 
 
+@pytest.mark.parametrize("offset_m,aimed", [(0.0, True), (0.03, False)])
+def test_is_aimed_judges_the_commanded_grasp_point_not_where_the_arm_ends_up(offset_m, aimed):
+    """A fixed-yaw grasp of a 90-degree rectangle: the fingers land on its long side and push the
+    TCP off (is_reached false), yet aiming at its centre counts as aimed; 3 cm across its short
+    axis does not."""
+    from lerobot_eam.envs.configuration import GraspSchedule
+    from lerobot_eam.envs.schedule import schedule_action
+
+    env = PandaGraspEnv(PandaGraspConfig(object="rect", rotation="90"))
+    try:
+        _, info = env.reset(seed=4)
+        x, y, yaw = (float(v) for v in info["target_pose"])
+        assert abs(yaw - math.pi / 2) < 1e-6
+        aim = np.array([x + offset_m, y, 0.02, 0.0])  # the short axis of the rotated box is along x
+        sched = GraspSchedule()
+        for t in range(sched.approach_steps + sched.descend_steps + 1):  # up to the first closed step
+            _, _, _, _, info = env.step(schedule_action(sched, t, aim))
+        assert info["is_aimed"] is aimed
+        assert info["is_reached"] is False  # the open fingers (8 cm) cannot straddle its 9 cm side
+    finally:
+        env.close()
+
+
 def test_passes_gymnasium_env_checker():
     from gymnasium.utils.env_checker import check_env
 
@@ -109,7 +132,7 @@ def test_observation_and_info_contract(cube_env):
     assert obs["pixels"]["top"].dtype == np.uint8 and obs["pixels"]["top"].shape == (64, 64, 3)
     np.testing.assert_array_equal(obs["pixels"]["top_home"], obs["pixels"]["top"])
     assert obs["agent_pos"].dtype == np.float32 and obs["agent_pos"].shape == (5,)
-    assert set(info) >= {"is_success", "is_reached"} and info["is_success"] is False
+    assert set(info) >= {"is_success", "is_reached", "is_aimed"} and info["is_success"] is False
     # The home image stays the reset-time view while the arm moves into the workspace.
     x, y, _ = info["target_pose"]
     for _ in range(25):  # 0.42 m down at the 0.25 m/s vertical speed limit: 17 steps

@@ -134,6 +134,7 @@ def test_a_run_writes_one_json_per_replicate_with_metrics_wall_times_and_paths(t
     for r in runs.values():
         ev = r["tests"]["vertical"]
         assert ev["n"] == 1 and 0 <= ev["is_reached_pct"] <= 100 and 0 <= ev["is_success_pct"] <= 100
+        assert 0 <= ev["is_aimed_pct"] <= 100
         assert r["wall_s"] > 0 and r["model"]["train_s"] > 0 and ev["eval_s"] > 0
         # the final checkpoint, never a selected one
         assert r["model"]["checkpoint"].endswith("checkpoints/last/pretrained_model")
@@ -187,6 +188,18 @@ def test_report_reaggregates_without_running_anything(tiny_run, capsys):
     assert main(["report", str(cfg_path), "--out", str(out)]) == 0
     assert "2 run JSON(s)" in capsys.readouterr().out
     assert sorted(p.stat().st_mtime_ns for p in (out / "tiny" / "runs").glob("*.json")) == before
+
+
+def test_an_evaluation_logged_before_a_metric_existed_is_redone(tiny_run, capsys):
+    cfg_path, out, _ = tiny_run
+    run = out / "tiny" / "runs" / "rect2__unet__r0.json"
+    log = Path(json.loads(run.read_text())["tests"]["vertical"]["eval_dir"]) / "episodes.jsonl"
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    log.write_text("".join(json.dumps({k: v for k, v in r.items() if k != "is_aimed"}) + "\n" for r in records))
+    run.unlink()  # the run must be re-made; its checkpoint is reused, its stale evaluation is not
+    assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
+    assert all("is_aimed" in json.loads(line) for line in log.read_text().splitlines())
+    assert json.loads(run.read_text())["tests"]["vertical"]["is_aimed_pct"] is not None
 
 
 def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, tmp_path, capsys):

@@ -83,7 +83,8 @@ class PandaGraspConfig(WorkspaceConfig):
         terminate_on_success: end the episode once the object is lifted and held.
         render_size: side of ``render()`` frames (overview camera), pixels.
         episode_log: if set, a JSONL file to which every finished episode appends its seed, true
-            target pose, commanded grasp point, ``is_reached`` and ``is_success`` (how the
+            target pose, TCP and commanded (x, y) at the close, ``is_reached``, ``is_aimed`` and
+            ``is_success`` (how the
             thesis' reach metric gets out of ``lerobot-eval``, which only aggregates success).
     """
 

@@ -69,7 +69,9 @@ class PandaGraspEnv(gym.Env):
         speed limits, solves IK with mink and runs the physics.
     Info: ``is_success`` (target lifted >= ``success_lift_m`` and held between the fingers for
         ``success_hold_steps`` steps), ``is_reached`` (thesis metric: the TCP was inside the
-        target's grasp region when the gripper closed), ``target_pose`` [x, y, yaw] at reset,
+        target's grasp region when the gripper closed), ``is_aimed`` (the commanded (x, y) at that
+        moment was inside the grasp region of the object's reset pose: the policy's aim, whatever
+        the arm then hit), ``target_pose`` [x, y, yaw] at reset,
         ``ik_error_m``.
 
     Example:
@@ -257,6 +259,8 @@ class PandaGraspEnv(gym.Env):
         self._is_success = False
         self._ever_success = False
         self._closed_at_xy: list[float] | None = None
+        self._closed_cmd_xy: list[float] | None = None
+        self._is_aimed = False
         self._steps = 0
         self._ik_error_m = 0.0
         self._home_image = self._render_camera("top")
@@ -293,6 +297,10 @@ class PandaGraspEnv(gym.Env):
             # Thesis metric: where the TCP is at the moment the gripper is told to close.
             self._is_reached = self._tcp_in_grasp_region()
             self._closed_at_xy = [round(float(v), 5) for v in self.data.site_xpos[self._tcp_site][:2]]
+            # The map's own accuracy, free of the arm's physics: a fixed-yaw gripper landing on a
+            # rotated rectangle is pushed off a correct target (is_reached false, is_aimed true).
+            self._closed_cmd_xy = [round(float(v), 5) for v in target_pos[:2]]
+            self._is_aimed = self._in_grasp_region(target_pos[0], target_pos[1], *self._target_pose)
         n = self.config.physics_substeps
         for i in range(n):
             # Interpolating joint targets over the substeps keeps the servo torques smooth.
@@ -326,7 +334,9 @@ class PandaGraspEnv(gym.Env):
             "seed": self._reset_seed,
             "target_pose": [round(float(v), 5) for v in self._target_pose],
             "tcp_xy_at_close": self._closed_at_xy,
+            "cmd_xy_at_close": self._closed_cmd_xy,
             "is_reached": bool(self._is_reached),
+            "is_aimed": bool(self._is_aimed),
             "is_success": bool(self._ever_success),
             "steps": self._steps,
         }
@@ -389,20 +399,25 @@ class PandaGraspEnv(gym.Env):
         a = self._target_qpos_adr
         return np.array([pos[0], pos[1], pos[2], yaw_from_quat(self.data.qpos[a + 3 : a + 7])])
 
+    def _in_grasp_region(self, px: float, py: float, x: float, y: float, yaw: float) -> bool:
+        """Whether base-frame point (px, py) lies in the grasp region of an object at (x, y, yaw)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = px - x, py - y
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        gx, gy = self.grasp_region_half_m()
+        return bool(abs(u) <= gx and abs(v) <= gy)
+
     def _tcp_in_grasp_region(self) -> bool:
         x, y, z, yaw = self.target_pose_now()
         tcp = self.data.site_xpos[self._tcp_site]
-        c, s = math.cos(yaw), math.sin(yaw)
-        dx, dy = tcp[0] - x, tcp[1] - y
-        u, v = c * dx + s * dy, -s * dx + c * dy
-        gx, gy = self.grasp_region_half_m()
         top_z = z + self.config.object_half_size_m[2]
-        return bool(abs(u) <= gx and abs(v) <= gy and tcp[2] <= top_z)
+        return self._in_grasp_region(tcp[0], tcp[1], x, y, yaw) and bool(tcp[2] <= top_z)
 
     def _info(self) -> dict:
         return {
             "is_success": bool(self._is_success),
             "is_reached": bool(self._is_reached),
+            "is_aimed": bool(self._is_aimed),
             "target_pose": self._target_pose.astype(np.float32),
             "ik_error_m": float(self._ik_error_m),
         }

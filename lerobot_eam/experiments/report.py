@@ -19,6 +19,7 @@ from lerobot_eam.experiments.config import ExperimentConfig
 REPO_ROOT = Path(__file__).resolve().parents[2]
 METRIC_LABELS = {
     "is_reached": "is_reached % (thesis metric: TCP in grasp region at close)",
+    "is_aimed": "is_aimed % (commanded grasp point in grasp region)",
     "is_success": "is_success % (lifted and held)",
 }
 REUSED_NOTE = (
@@ -83,12 +84,15 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "dataset": d.name, "model": m.name, "test": t.name,
                     "is_reached": summarize(e["is_reached_pct"] for e in evals),
                     "is_success": summarize(e["is_success_pct"] for e in evals),
+                    # Logged since the metric exists; older evaluations show a dash.
+                    "is_aimed": summarize(e.get("is_aimed_pct") for e in evals),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
                     "train_reused": any(r["model"].get("reused") for r in cell),
                     "eval_s": summarize(e.get("eval_s") for e in evals),
                     "thesis_is_reached": None if ref is None else ref.value,
                     "thesis_is_success": None if ref_s is None else ref_s.value,
+                    "thesis_is_aimed": None,  # the thesis reports reach only
                     "thesis_source": (ref or ref_s).source if (ref or ref_s) else None,
                 })
     return rows
@@ -149,7 +153,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         has_thesis = any(r["thesis_is_reached"] is not None or r["thesis_is_success"] is not None for r in rows)
         header = ["training data", "model", "test", METRIC_LABELS["is_reached"]]
         header += ["thesis %"] if has_thesis else []
-        header += [METRIC_LABELS["is_success"], "replicates x episodes"]
+        header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"], "replicates x episodes"]
         header += ["train s / run"] if show_train else []
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in rows:
@@ -160,7 +164,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
                 ref = r["thesis_is_reached"]
                 cells.append(_fmt_value(ref) if ref is not None else (_fmt_value(r["thesis_is_success"]) + " (lift)"
                                                                        if r["thesis_is_success"] is not None else "–"))
-            cells += [fmt_stat(r["is_success"]), reps_cell]
+            cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"]), reps_cell]
             if show_train:
                 cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
             lines.append("| " + " | ".join(cells) + " |")
@@ -364,6 +368,8 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     if rows and any(r["is_reached"]["n"] for r in rows):
         plots.append(plot_rates(cfg, rows, "is_reached", exp_dir / "reached.png"))
         plots.append(plot_rates(cfg, rows, "is_success", exp_dir / "success.png"))
+        if any(r["is_aimed"]["n"] for r in rows):
+            plots.append(plot_rates(cfg, rows, "is_aimed", exp_dir / "aimed.png"))
     if eq_rows:
         plots.append(plot_equivariance(cfg, eq_rows, exp_dir / "equivariance.png"))
     if timing:

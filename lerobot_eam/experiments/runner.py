@@ -59,6 +59,9 @@ SCENE_SEED = 50_000  # map analyses render scenes from seeds SCENE_SEED + i (dis
 OVERLAYS_PER_EVAL = 2
 ASYNC_ENVS_MIN_EPISODES = 10
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+# Bumped when a run record gains a metric, so records without it are re-made (their training and
+# evaluations come from the caches where still valid).
+RUN_METRICS = ("is_reached", "is_success", "is_aimed")
 ALWAYS_PASSED_ENV_FIELDS = ("object", "rotation", "region", "distractors")
 
 
@@ -301,6 +304,12 @@ def env_cli_args(env: dict) -> list[str]:
     return args
 
 
+def _logs_every_metric(log: Path) -> bool:
+    """Whether an episode log has every metric the runner reports (logs from before ``is_aimed`` existed do not)."""
+    records = seeded_episodes(log) if log.exists() else []
+    return bool(records) and all("is_aimed" in r for r in records)
+
+
 def eval_env(model: ModelSpec, env: dict, checkpoint: Path) -> dict:
     """The env ``model`` is evaluated in: ``env``, with the live top camera off for an EAM policy
     that reads only the home image (it plans once from it; rendering dominates a CPU env step)."""
@@ -320,7 +329,8 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
     evaluate one checkpoint on one test with the same seeds (``vs_act``'s EAM rows and
     ``sample_sizes``) share one evaluation.
     Metrics come from the env's episode log: ``is_reached`` (thesis metric: TCP inside the grasp
-    region when the gripper closes) and ``is_success`` (lifted and held), percent of episodes.
+    region when the gripper closes), ``is_aimed`` (the commanded grasp point inside it: the map's
+    accuracy without the arm's physics) and ``is_success`` (lifted and held), percent of episodes.
     """
     dataset, model = cfg.dataset(unit.dataset), cfg.model(unit.model)
     env = eval_env(model, test_env(dataset, test), checkpoint)
@@ -336,7 +346,8 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
     request = eval_dir / "request.json"
     with locked(paths.locks, eval_name):
         previous = read_json(request)
-        if (eval_dir / "eval_info.json").exists() and previous is not None and previous.get("key_args") == key_args:
+        if (eval_dir / "eval_info.json").exists() and previous is not None and previous.get("key_args") == key_args \
+                and _logs_every_metric(log):
             wall_s, reused = previous.get("wall_s"), True
         else:
             if eval_dir.exists():
@@ -356,6 +367,7 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
         raise RuntimeError(f"{log}: {len(episodes)} logged episodes with seeds {seed}..{seed + n - 1}, expected {n}")
     reached = sum(bool(r["is_reached"]) for r in episodes)
     lifted = sum(bool(r["is_success"]) for r in episodes)
+    aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
     overlays = []
     if model.policy == "eam":
         overlays = [
@@ -370,6 +382,8 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
         "lifted": lifted,
         "is_reached_pct": 100.0 * reached / n,
         "is_success_pct": 100.0 * lifted / n,
+        "aimed": aimed,
+        "is_aimed_pct": None if aimed is None else 100.0 * aimed / n,
         "pc_success_lerobot": info.get("pc_success"),
         "lerobot_eval_s": info.get("eval_s"),
         "eval_s": wall_s,
@@ -392,6 +406,7 @@ def unit_inputs(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> tu
         "test_names": [t.name for t in cfg.tests],
         "episodes": cfg.eval_episodes if cfg.evaluate else None,
         "equivariance": dataclasses.asdict(cfg.equivariance) if cfg.equivariance else None,
+        "metrics": RUN_METRICS,
     })
     return gen, plan, key
 
