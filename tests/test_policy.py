@@ -87,7 +87,11 @@ def test_replan_once_keeps_the_first_decode_and_every_step_follows_the_image():
     once = EAMPolicy(make_config()).eval()
     every = EAMPolicy(make_config(replan="every_step")).eval()
     every.load_state_dict(once.state_dict())
+    # Noise images: an untrained map's argmax then moves with the image (on the flat grey scenes
+    # it can sit on the same border pixel for both).
     first, other = scene_batch(seed=0), scene_batch(seed=5)
+    for batch, seed in ((first, 0), (other, 5)):
+        batch[IMG] = torch.rand(batch[IMG].shape, generator=torch.Generator().manual_seed(seed))
     for p in (once, every):
         p.reset()
         p.select_action(first)

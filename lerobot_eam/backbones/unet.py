@@ -30,6 +30,7 @@ He initialisation like the group convs, so both start from comparable activation
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import torch
@@ -220,6 +221,31 @@ class EAMBackbone(nn.Module):
             # Concatenating two field-major regular tensors is again field-major regular.
             x = dec(torch.cat([self.up(x), skip], dim=1))
         return self.head(x)
+
+    @property
+    def head_conv(self) -> nn.Conv2d:
+        """The final 1x1 conv (after the group pool of a G-CNN): logits = head_conv(features)."""
+        return self.head if isinstance(self.head, nn.Conv2d) else self.head[-1]
+
+    @torch.no_grad()
+    def init_head(self, bias: float, weight_std: float = 1e-3) -> None:
+        """Start from a flat map of logit ``bias``: head weights ~ N(0, weight_std), head bias = ``bias``.
+
+        Only the head is touched, so a G-CNN stays equivariant (its head acts on invariant scalars).
+        With near-zero head weights the first updates fit the flat background instead of undoing a
+        random offset; Adam's per-parameter step sizes let the small weights grow at the usual rate.
+
+        Example:
+            >>> net = make_backbone("C8")
+            >>> net.init_head(bias=-1.2)   # sigmoid(-1.2) ~ 0.23, the mean of a gradient map
+        """
+        if not math.isfinite(bias):
+            raise ValueError(f"head bias must be finite, got {bias!r}")
+        if weight_std < 0:
+            raise ValueError(f"weight_std must be >= 0, got {weight_std!r}")
+        conv = self.head_conv
+        nn.init.normal_(conv.weight, 0.0, weight_std)
+        conv.bias.fill_(bias)
 
     # -- export -----------------------------------------------------------------------------
     def export(self) -> EAMBackbone:

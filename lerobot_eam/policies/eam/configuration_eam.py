@@ -15,6 +15,7 @@ BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
 MAP_TYPES = ("gradient", "one_hot")
 LOSSES = ("l1_mse", "softmax_ce")
 REPLAN_MODES = ("once", "every_step")
+HEAD_INITS = ("prior", "default")
 
 
 @PreTrainedConfig.register_subclass("eam")
@@ -43,6 +44,12 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border, so
             trained on one strip of the workspace it can tie its peak to that strip; ``"reflect"``
             hides the border on the uniform table (see RESULTS.md, translation test).
+        head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
+            near-zero weights and the bias ``logit(mean target value)``, so training begins at the
+            loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head;
+            its random offset put the initial sigmoid map far from the targets for some seeds
+            (initial L1+MSE 0.79-0.96 vs 0.08 for the best constant), and those G-CNNs had not
+            learnt a peak after 400 steps (RESULTS.md, sample sizes).
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"l1_mse"`` (thesis Eq. 7.7) or ``"softmax_ce"`` (image-wide softmax, Transporter).
         workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1.
@@ -71,6 +78,7 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     depth: int = 3
     kernel_size: int = 3
     padding_mode: str = "zeros"
+    head_init: str = "prior"
     map_type: str = "gradient"
     loss: str = "l1_mse"
     image_key: str = "observation.images.top_home"
@@ -101,6 +109,8 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
                 raise ValueError(f"policy.backbone must be {BACKBONES_HINT}, got {self.backbone!r}: {e}") from None
         if self.padding_mode not in PADDING_MODES:
             raise ValueError(f"policy.padding_mode must be one of {PADDING_MODES}, got {self.padding_mode!r}")
+        if self.head_init not in HEAD_INITS:
+            raise ValueError(f"policy.head_init must be one of {HEAD_INITS}, got {self.head_init!r}")
         if self.map_type not in MAP_TYPES:
             raise ValueError(f"policy.map_type must be one of {MAP_TYPES}, got {self.map_type!r}")
         if self.loss not in LOSSES:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,17 @@ from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.maps import decode_map, eam_loss, make_target_maps
 
 from .configuration_eam import EAMConfig
+
+
+def prior_logit(workspace, map_type: str, loss: str) -> float:
+    """Logit of the best flat map: ``logit(mean target value)`` of a grasp at the workspace centre.
+
+    For ``softmax_ce`` a flat map's level does not matter (softmax is shift invariant): 0.
+    """
+    if loss == "softmax_ce":
+        return 0.0
+    p = float(make_target_maps(workspace, [workspace.center_m], kind=map_type).mean())
+    return math.log(p / (1 - p))
 
 
 class EAMPolicy(PreTrainedPolicy):
@@ -40,6 +52,8 @@ class EAMPolicy(PreTrainedPolicy):
             padding_mode=config.padding_mode,
         )
         self.workspace = config.workspace()
+        if config.head_init == "prior":
+            self.backbone.init_head(bias=prior_logit(self.workspace, config.map_type, config.loss))
         self.schedule = config.schedule.scaled_to_fps(config.fps)
         self._exported: nn.Module | None = None
         self._overlays_written = 0
