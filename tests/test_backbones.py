@@ -481,3 +481,28 @@ def test_layers_accept_non_contiguous_inputs():
     for layer in [GroupPool(g), GroupBatchNorm(2, g), GroupConv(2, 1, g)]:
         assert torch.allclose(layer(x), layer(x.contiguous()))
     assert torch.equal(g.transform_regular(x, 3), g.transform_regular(x.contiguous(), 3))
+
+
+@pytest.mark.parametrize("name", ["unet", "D4", "C8"])
+def test_init_head_gives_a_flat_map_and_keeps_equivariance(name):
+    torch.manual_seed(0)
+    net = make_backbone(name, depth=2)
+    net.init_head(bias=-1.4)
+    x = torch.rand(2, 3, 32, 32)
+    with torch.no_grad():
+        y = net(x)
+    assert (y + 1.4).abs().max() < 0.05  # flat at the bias, whatever the image
+    assert y.std() > 0  # but not constant: the map still depends on the image, so gradients flow
+    if name != "unet":
+        # The image-dependent part still rotates with the image (bias zeroed: subtracting it from
+        # a 1e-3 signal on a 1.4 offset would cost float32 its precision).
+        net.head_conv.bias.data.zero_()
+        net.eval()
+        with torch.no_grad():
+            _check_equivariant(net, from_name(name), x, in_regular=False, out_regular=False)
+
+
+@pytest.mark.parametrize("bias,std,match", [(float("nan"), 1e-3, "finite"), (0.0, -1.0, "weight_std")])
+def test_init_head_rejects_bad_values(bias, std, match):
+    with pytest.raises(ValueError, match=match):
+        make_backbone("unet", depth=2).init_head(bias, std)

@@ -9,7 +9,8 @@ import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.envs.configuration import GraspSchedule
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
-from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
+from lerobot_eam.maps import eam_loss, make_target_maps
+from lerobot_eam.policies.eam.modeling_eam import EAMPolicy, prior_logit
 from lerobot_eam.policies.eam.processor_eam import make_eam_pre_post_processors
 
 IMG = "observation.images.top_home"
@@ -54,6 +55,34 @@ def test_forward_gives_a_finite_loss_and_gradients(backbone):
     loss.backward()
     assert all(p.grad is not None for p in policy.parameters() if p.requires_grad)
     assert set(info) >= {"decode_error_mm", "within_1cm"}
+
+
+@pytest.mark.parametrize("backbone", ["unet", "C8", "D4"])
+def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
+    # The spread of the initial loss over seeds is what left some G-CNN trainings without a peak
+    # after 400 steps (RESULTS.md): with head_init="prior" every seed starts at the loss of the
+    # best flat map, logit(mean target) everywhere.
+    batch = scene_batch(b=4)
+    losses = {}
+    for init in ("prior", "default"):
+        for seed in range(4):
+            torch.manual_seed(1000 + seed)
+            policy = EAMPolicy(make_config(backbone=backbone, head_init=init))
+            with torch.no_grad():
+                losses[init, seed] = float(policy.forward(batch)[0])
+    target = make_target_maps(policy.workspace, batch["grasp_target"][:, :2])
+    flat = float(eam_loss(torch.full_like(target, prior_logit(policy.workspace, "gradient", "l1_mse")), target))
+    for seed in range(4):
+        assert losses["prior", seed] == pytest.approx(flat, rel=0.02)
+    assert max(losses["default", s] for s in range(4)) > 1.5 * flat
+
+
+def test_prior_logit_is_the_mean_target_value():
+    ws = make_config().workspace()
+    p = float(make_target_maps(ws, [ws.center_m]).mean())
+    assert torch.sigmoid(torch.tensor(prior_logit(ws, "gradient", "l1_mse"))) == pytest.approx(p, rel=1e-6)
+    assert prior_logit(ws, "one_hot", "l1_mse") < -8  # one hot pixel of 64 x 64
+    assert prior_logit(ws, "gradient", "softmax_ce") == 0.0  # softmax ignores a flat offset
 
 
 def test_training_brings_the_decoded_point_to_the_label():
@@ -162,6 +191,7 @@ def test_bad_images_raise_clear_errors():
         ({"loss": "bce"}, "policy.loss"),
         ({"replan": "sometimes"}, "policy.replan"),
         ({"padding_mode": "mirror"}, "policy.padding_mode must be one of"),
+        ({"head_init": "zeros"}, "policy.head_init must be one of"),
     ],
 )
 def test_bad_config_values_raise(kwargs, match):
