@@ -10,7 +10,7 @@ import torch
 from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores
-from lerobot_eam.experiments.report import summarize, write_report
+from lerobot_eam.experiments.report import current_invocations, run_compute_s, summarize, write_report
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO_ROOT / "configs" / "experiments").glob("*.json"))
@@ -320,3 +320,18 @@ def test_quick_variant_never_writes_into_the_full_results(tmp_path):
     cfg = parse_config(copy.deepcopy(tiny_config()))
     full, quick = ExperimentPaths.of(cfg, tmp_path), ExperimentPaths.of(cfg.for_quick(), tmp_path)
     assert full.exp_dir != quick.exp_dir and full.shared != quick.shared
+
+
+def test_wall_time_counts_only_invocations_that_wrote_the_current_runs():
+    # A retrained experiment keeps its old invocations in the manifest; the table must not add
+    # the old recipe's hours to the new one's.
+    old = {"started_at": "2026-12-13 01:00:00", "wall_s": 5000.0}
+    new = {"started_at": "2026-12-14 05:00:00", "wall_s": 3600.0}
+    runs = [{"finished_at": "2026-12-14 05:30:00"}, {"finished_at": "2026-12-14 06:00:00"}]
+    assert current_invocations([old, new], runs) == [new]
+    assert current_invocations([old, new], runs + [{"finished_at": None}]) == [old, new]  # no stamp: keep all
+
+
+def test_run_compute_sums_training_and_every_evaluation():
+    run = {"model": {"train_s": 180.0, "reused": True}, "tests": {"a": {"eval_s": 20.5}, "b": {"eval_s": None}}}
+    assert run_compute_s(run) == 200.5

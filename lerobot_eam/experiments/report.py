@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -450,8 +451,11 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
     inv = manifest["invocations"]
     machines = {(i["machine"]["node"], i["machine"]["cores"], i["machine"]["machine"]) for i in inv}
     machines |= {(r["machine"]["node"], r["machine"]["cores"], r["machine"]["machine"]) for r in runs}
-    run_wall = sum(r.get("wall_s") or 0.0 for r in runs)
+    compute = sum(run_compute_s(r) for r in runs)
+    compute_note = (f"the {len(runs)} run(s) cost {compute:.0f} s of single-thread compute summed (training + "
+                    "evaluation, counted once where a cache entry was reused)")
     lines = [f"## {_title(cfg)}" + (" — QUICK smoke run" if cfg.quick_mode else ""), ""]
+    inv = current_invocations(inv, runs)
     if inv:
         cmds = sorted({i["command"] for i in inv})
         wall = sum(i["wall_s"] for i in inv)
@@ -459,11 +463,10 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
         lines.append("Command" + ("s" if len(cmds) > 1 else "") + ": " + ", ".join(f"`{c}`" for c in cmds)
                      + f" (resumable; {len(inv)} invocation(s), {', '.join(jobs)}).")
         lines.append("")
-        lines.append(f"Wall time: {wall:.0f} s in total ({_hms(wall)}); the {len(runs)} run(s) took {run_wall:.0f} s "
-                     "summed over runs (training + evaluation, including reused cache entries' lookups).")
+        lines.append(f"Wall time: {wall:.0f} s ({_hms(wall)}) of the invocation(s) that wrote these run records; "
+                     f"{compute_note}.")
     else:
-        lines.append(f"Re-aggregated with `python -m lerobot_eam.experiments report {cfg.name}`; the runs took "
-                     f"{run_wall:.0f} s summed.")
+        lines.append(f"Re-aggregated with `python -m lerobot_eam.experiments report {cfg.name}`; {compute_note}.")
     lines.append("")
     if machines:
         lines.append("Machine: " + "; ".join(f"{n} ({m}, {c} cores, CPU only)" for n, c, m in sorted(machines, key=str)) + ".")
@@ -478,6 +481,36 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
     path = exp_dir / "results_section.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def run_compute_s(run: dict) -> float:
+    """Seconds of training plus evaluation behind a run record, from the cache entries' own timings."""
+    evals = sum((t.get("eval_s") or 0.0) for t in (run.get("tests") or {}).values())
+    return float((run.get("model") or {}).get("train_s") or 0.0) + float(evals)
+
+
+def current_invocations(invocations: list[dict], runs: list[dict]) -> list[dict]:
+    """The invocations during which at least one of ``runs`` finished.
+
+    A manifest keeps every invocation, also those whose runs were later redone (e.g. after a
+    change of training recipe): their wall time must not be counted for the current table.
+    Invocations or runs without timestamps (older manifests) are kept.
+    """
+    def stamp(text: str | None) -> float | None:
+        try:
+            return time.mktime(time.strptime(text, "%Y-%m-%d %H:%M:%S")) if text else None
+        except ValueError:
+            return None
+
+    finished = [stamp(r.get("finished_at")) for r in runs]
+    if not finished or any(f is None for f in finished):
+        return list(invocations)
+    kept = []
+    for inv in invocations:
+        start = stamp(inv.get("started_at"))
+        if start is None or any(start <= f <= start + float(inv.get("wall_s") or 0.0) + 1.0 for f in finished):
+            kept.append(inv)
+    return kept
 
 
 def _hms(seconds: float) -> str:

@@ -360,20 +360,22 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
                                 f"eval {unit.run_id} on {test.name}")
             write_json(request, {"key_args": key_args, "cmd": cmd, "wall_s": round(wall_s, 1)})
             reused = False
-    info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
-    # lerobot-eval runs whole vector-env batches: drop episodes past n and auto-reset leftovers.
-    episodes = [r for r in seeded_episodes(log) if seed <= r["seed"] < seed + n]
-    if len(episodes) != n:
-        raise RuntimeError(f"{log}: {len(episodes)} logged episodes with seeds {seed}..{seed + n - 1}, expected {n}")
-    reached = sum(bool(r["is_reached"]) for r in episodes)
-    lifted = sum(bool(r["is_success"]) for r in episodes)
-    aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
-    overlays = []
-    if model.policy == "eam":
-        overlays = [
-            str(p)
-            for p in compose_overlays(eval_dir, episodes, env_config(env, "test env").workspace, OVERLAYS_PER_EVAL, start_seed=seed)
-        ]
+        # Still under the lock: another experiment sharing this evaluation must not read or
+        # rewrite its overlays while they are being composed.
+        info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+        # lerobot-eval runs whole vector-env batches: drop episodes past n and auto-reset leftovers.
+        episodes = [r for r in seeded_episodes(log) if seed <= r["seed"] < seed + n]
+        if len(episodes) != n:
+            raise RuntimeError(f"{log}: {len(episodes)} logged episodes with seeds {seed}..{seed + n - 1}, expected {n}")
+        reached = sum(bool(r["is_reached"]) for r in episodes)
+        lifted = sum(bool(r["is_success"]) for r in episodes)
+        aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
+        overlays = []
+        if model.policy == "eam":
+            overlays = [
+                str(p)
+                for p in compose_overlays(eval_dir, episodes, env_config(env, "test env").workspace, OVERLAYS_PER_EVAL, start_seed=seed)
+            ]
     return {
         "env": env,
         "seeds": [seed, seed + n - 1],
