@@ -9,7 +9,7 @@ import torch
 
 from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
-from lerobot_eam.experiments.analysis import equivariance_scores
+from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, summarize, write_report
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -302,6 +302,30 @@ def test_a_pointwise_map_scores_as_equivariant_at_90_and_45_degrees():
     s = equivariance_scores(pointwise, _smooth_images(), [90, 45])
     assert s["90"]["corr"] == pytest.approx(1.0, abs=1e-9) and s["90"]["rel_l2"] < 1e-6 and s["90"]["peak_px"] == 0.0
     assert s["45"]["corr"] > 0.999 and s["45"]["rel_l2"] < 1e-3
+
+
+def test_table_fill_leaves_a_table_scene_without_a_disk_edge():
+    # Trained maps never saw a black surround: the 45-degree score fills outside the disk with
+    # the table colour, so an empty table stays an empty table (no edge to respond to).
+    table = torch.tensor([0.55, 0.5, 0.45]).view(1, 3, 1, 1)
+    x = table.expand(2, 3, 32, 32).clone()
+    x[1, :, 0:3, 10:14] = torch.tensor([0.9, 0.1, 0.1]).view(3, 1, 1)  # an object on the outer ring
+    torch.testing.assert_close(outside_colour(x), table.expand(2, 3, 1, 1))
+    seen = []
+
+    def spy(im):
+        seen.append(im.clone())
+        return im.mean(dim=1, keepdim=True)
+
+    equivariance_scores(spy, x[:1], [45], outside_fill="table")
+    assert all((im - table).abs().max() < 1e-6 for im in seen)
+    seen.clear()
+    equivariance_scores(spy, x[:1], [45], outside_fill="black")
+    assert all(im[..., 0, 0].abs().max() == 0 for im in seen)  # corners black
+    s = equivariance_scores(lambda im: im.mean(dim=1, keepdim=True), _smooth_images(), [45], outside_fill="table")
+    assert s["45"]["corr"] > 0.999
+    with pytest.raises(ValueError, match="outside_fill"):
+        equivariance_scores(spy, x[:1], [45], outside_fill="grey")
 
 
 def test_a_map_tied_to_the_image_frame_scores_as_not_equivariant():

@@ -3,8 +3,9 @@
 * :func:`equivariance_scores`: for an image ``x`` and a rotation ``g`` of the *image plane*,
   compare ``map(g x)`` with ``g map(x)``. Multiples of 90 degrees are ``torch.rot90`` (exact on
   the pixel grid, so an exactly equivariant net scores corr 1, rel. L2 0); other angles (C8's 45
-  degrees) rotate disk-masked images bilinearly about the image centre and compare inside the
-  disk shrunk by a margin (the resampling is not exact, so even an ideal net scores slightly
+  degrees) rotate disk-masked images (outside the disk: the table colour, see
+  :func:`outside_colour`) bilinearly about the image centre and compare inside the disk shrunk
+  by a margin (the resampling is not exact, so even an ideal net scores slightly
   below 1 there). The rotation and disk helpers are :mod:`lerobot_eam.backbones.equivariance`'s,
   which measure the backbones at init on synthetic images; here they measure trained
   checkpoints on rendered scenes.
@@ -86,13 +87,24 @@ def _quarter_turns(angle_deg: float) -> int | None:
     return int(round(q)) % 4 if abs(q - round(q)) < 1e-9 else None
 
 
-def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_margin_px: float = 2.0) -> dict:
+def outside_colour(images: torch.Tensor, ring_px: int = 2) -> torch.Tensor:
+    """(N, 3, 1, 1) median colour of each image's outer ``ring_px`` ring: the table, robust to an object there."""
+    n = images.shape[-1]
+    ring = torch.ones(n, n, dtype=torch.bool)
+    ring[ring_px:-ring_px, ring_px:-ring_px] = False
+    return images[..., ring].median(dim=-1).values[..., None, None]
+
+
+def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_margin_px: float = 2.0,
+                        outside_fill: str = "table") -> dict:
     """Per angle: how well ``predict_map`` commutes with rotating the image plane.
 
     Args:
         predict_map: (N, 3, H, W) float images -> (N, 1, H, W) map logits.
         images: (N, 3, H, W) float images in [0, 1], square.
         angles_deg: rotations to test (counter-clockwise as displayed).
+        outside_fill: non-grid angles only: the image outside the disk (and in the corners a
+            rotation leaves empty) becomes ``"table"`` (:func:`outside_colour`) or ``"black"``.
 
     Returns ``{"<angle>": {"corr", "rel_l2", "peak_px", "n"}}``, means over images of: the Pearson
     correlation of ``a = map(g x)`` and ``b = g map(x)`` over the compared pixels; the relative
@@ -111,9 +123,23 @@ def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_marg
                 a = predict_map(torch.rot90(images, q, dims=(-2, -1)))
                 b = torch.rot90(predict_map(images), q, dims=(-2, -1))
             else:
-                x = images * disk_mask(n, n / 2).to(images.dtype)
+                # 1 px inside the inscribed circle: bilinear rotation blends zeros in at the rim.
+                inside = disk_mask(n, n / 2 - 1).to(images.dtype)
+                if outside_fill == "table":
+                    fill = outside_colour(images)
+                elif outside_fill == "black":
+                    fill = torch.zeros_like(images[..., :1, :1])
+                else:
+                    raise ValueError(f"outside_fill must be 'table' or 'black', got {outside_fill!r}")
+
+                def masked(im: torch.Tensor) -> torch.Tensor:
+                    return im * inside + fill * (1 - inside)
+
+                x = masked(images)
                 rad = math.radians(angle)
-                a = predict_map(rotate_bilinear(x, rad))
+                # The disk is rotation invariant, so re-filling after the rotation only replaces
+                # the corners the rotation left empty: g x stays a rotation of x inside the disk.
+                a = predict_map(masked(rotate_bilinear(x, rad)))
                 b = rotate_bilinear(predict_map(x), rad)
                 mask = disk_mask(n, n / 2 - disk_margin_px)
             a, b = a[:, 0].double(), b[:, 0].double()
@@ -138,7 +164,7 @@ def checkpoint_equivariance(checkpoint: Path, envs: list[dict], spec: Equivarian
     policy = load_eam(checkpoint)
     seeds = [seed0 + i for i in range(spec.scenes)]
     images = torch.cat([images_to_tensor(home_scenes(env, seeds)[0]) for env in envs])
-    scores = equivariance_scores(policy.predict_map, images, spec.angles_deg, spec.disk_margin_px)
+    scores = equivariance_scores(policy.predict_map, images, spec.angles_deg, spec.disk_margin_px, spec.outside_fill)
     return {**dataclasses.asdict(spec), "scores": scores, "scenes": int(images.shape[0]), "scenes_per_test": spec.scenes,
             "scene_seeds": [seeds[0], seeds[-1]]}
 

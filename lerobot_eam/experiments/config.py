@@ -209,6 +209,9 @@ class ThesisRef:
             raise ConfigError(f"value is a percentage in [0, 100], got {self.value}")
 
 
+OUTSIDE_FILLS = ("table", "black")
+
+
 @dataclass
 class EquivarianceSpec:
     """Map-equivariance score (rotation experiment): ``scenes`` home images per test condition.
@@ -216,11 +219,15 @@ class EquivarianceSpec:
     For each image ``x`` and rotation ``g`` by ``angles_deg``: compare ``map(g x)`` with
     ``g map(x)``. Multiples of 90 degrees use ``torch.rot90`` (exact on the grid); other angles a
     bilinear rotation of disk-masked images, compared inside the disk shrunk by ``disk_margin_px``.
+    ``outside_fill``: what replaces the image outside the disk, ``"table"`` (the median colour of
+    the image's outer ring, so the scene still looks like a table) or ``"black"``. Black puts an
+    edge no training image has into every scene, and some trained maps peak on it.
     """
 
     scenes: int = 8
     angles_deg: list[float] = field(default_factory=lambda: [90.0, 45.0])
     disk_margin_px: float = 2.0
+    outside_fill: str = "table"
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
@@ -229,6 +236,8 @@ class EquivarianceSpec:
             raise ConfigError(f"angles_deg must be non-empty and exclude multiples of 360, got {self.angles_deg}")
         if self.disk_margin_px < 0:
             raise ConfigError(f"disk_margin_px must be >= 0, got {self.disk_margin_px}")
+        if self.outside_fill not in OUTSIDE_FILLS:
+            raise ConfigError(f"outside_fill must be one of {OUTSIDE_FILLS}, got {self.outside_fill!r}")
 
 
 @dataclass

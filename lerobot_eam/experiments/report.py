@@ -179,8 +179,8 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     if eq_rows:
         lines += [
             "Map equivariance: for scene images x and a rotation g of the image plane, map(g x) against g map(x) "
-            "(90 deg: torch.rot90, exact on the grid; other angles: bilinear rotation of disk-masked images, compared "
-            "inside the disk). corr = Pearson correlation (1 = equivariant), rel. L2 = ||map(g x) - g map(x)|| / "
+            "(90 deg: torch.rot90, exact on the grid; other angles: bilinear rotation of disk-masked images, outside "
+            f"the disk filled with {_outside_fill_text(cfg)}, compared inside the disk). corr = Pearson correlation (1 = equivariant), rel. L2 = ||map(g x) - g map(x)|| / "
             "||g map(x) - mean||, peak shift = distance between the two argmax pixels (px).",
             "",
             "| training data | model | rotation | corr | rel. L2 | peak shift px | replicates x scenes |",
@@ -481,6 +481,11 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
     path = exp_dir / "results_section.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _outside_fill_text(cfg: ExperimentConfig) -> str:
+    fill = cfg.equivariance.outside_fill if cfg.equivariance is not None else "table"
+    return "the table colour (median of the image's outer ring)" if fill == "table" else "black"
 
 
 def run_compute_s(run: dict) -> float:
