@@ -41,9 +41,9 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         base_width: first-level width (plain: channels; G-CNN: regular fields). ``None``: 16 channels.
         depth: down-sampling levels; image sides must be divisible by ``2**depth``.
         padding_mode: conv padding, ``"zeros"`` (default, the thesis' CNNs), ``"reflect"``,
-            ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border, so
-            trained on one strip of the workspace it can tie its peak to that strip; ``"reflect"``
-            hides the border on the uniform table (see RESULTS.md, translation test).
+            ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border;
+            ``"reflect"`` hides it on the uniform table. On the translation test (RESULTS.md)
+            the zero-padded nets generalised from the training strip and reflect made D4 worse.
         head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
             near-zero weights and the bias ``logit(mean target value)``, so training begins at the
             loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head;
