@@ -95,6 +95,11 @@ def outside_colour(images: torch.Tensor, ring_px: int = 2) -> torch.Tensor:
     return images[..., ring].median(dim=-1).values[..., None, None]
 
 
+def _fill_outside(images: torch.Tensor, inside: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
+    """``images`` where ``inside`` (H, W, 1 or 0) is 1, ``fill`` (N, 3, 1, 1) elsewhere."""
+    return images * inside + fill * (1 - inside)
+
+
 def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_margin_px: float = 2.0,
                         outside_fill: str = "table") -> dict:
     """Per angle: how well ``predict_map`` commutes with rotating the image plane.
@@ -132,14 +137,11 @@ def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_marg
                 else:
                     raise ValueError(f"outside_fill must be 'table' or 'black', got {outside_fill!r}")
 
-                def masked(im: torch.Tensor) -> torch.Tensor:
-                    return im * inside + fill * (1 - inside)
-
-                x = masked(images)
+                x = _fill_outside(images, inside, fill)
                 rad = math.radians(angle)
                 # The disk is rotation invariant, so re-filling after the rotation only replaces
                 # the corners the rotation left empty: g x stays a rotation of x inside the disk.
-                a = predict_map(masked(rotate_bilinear(x, rad)))
+                a = predict_map(_fill_outside(rotate_bilinear(x, rad), inside, fill))
                 b = rotate_bilinear(predict_map(x), rad)
                 mask = disk_mask(n, n / 2 - disk_margin_px)
             a, b = a[:, 0].double(), b[:, 0].double()
