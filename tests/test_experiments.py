@@ -10,7 +10,14 @@ import torch
 from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
-from lerobot_eam.experiments.report import current_invocations, run_compute_s, summarize, write_report
+from lerobot_eam.experiments.report import (
+    METRIC_LABELS,
+    current_invocations,
+    grasp_error_mm,
+    run_compute_s,
+    summarize,
+    write_report,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO_ROOT / "configs" / "experiments").glob("*.json"))
@@ -279,6 +286,34 @@ def test_missing_replicates_show_as_missing_not_as_zero(tmp_path):
     (row,) = write_report(cfg, exp)["rows"]
     assert row["is_reached"]["n"] == 1 and row["is_reached"]["std"] == 0.0
     assert "1/2 x 50" in (exp / "table.md").read_text()
+
+
+def test_grasp_error_is_the_median_tcp_to_centre_distance_of_the_evaluated_seeds(tmp_path):
+    eval_dir = tmp_path / "eval"
+    eval_dir.mkdir()
+    records = [
+        {"seed": 10, "target_pose": [0.5, 0.0, 0.0], "tcp_xy_at_close": [0.503, 0.004]},  # 5 mm
+        {"seed": 11, "target_pose": [0.4, 0.1, 0.0], "tcp_xy_at_close": [0.4, 0.13]},  # 30 mm
+        {"seed": 12, "target_pose": [0.4, 0.1, 0.0], "tcp_xy_at_close": [0.4, 0.101]},  # 1 mm
+        {"seed": 13, "target_pose": [0.4, 0.1, 0.0], "tcp_xy_at_close": None},  # never closed: no error
+        {"seed": 99, "target_pose": [0.4, 0.1, 0.0], "tcp_xy_at_close": [0.9, 0.9]},  # past n: not this eval's
+        {"seed": None, "target_pose": [0.4, 0.1, 0.0], "tcp_xy_at_close": [0.9, 0.9]},  # auto-reset leftover
+    ]
+    (eval_dir / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in records) + "\n")
+    evaluation = {"eval_dir": str(eval_dir), "seeds": [10, 13]}
+    assert grasp_error_mm(evaluation) == pytest.approx(5.0)
+    assert grasp_error_mm({"eval_dir": str(tmp_path / "gone"), "seeds": [10, 13]}) is None
+
+    cfg = parse_config(tiny_config("err"))
+    exp = tmp_path / "err"
+    (exp / "runs").mkdir(parents=True)
+    run = _synthetic_run(0, 90.0, 80.0, 100.0)
+    run["tests"]["vertical"].update(evaluation)
+    (exp / "runs" / "rect2__unet__r0.json").write_text(json.dumps(run))
+    (row,) = write_report(cfg, exp)["rows"]
+    assert row["grasp_err_mm"]["mean"] == pytest.approx(5.0)
+    table = (exp / "table.md").read_text()
+    assert METRIC_LABELS["grasp_err_mm"] in table and "| 5.0 | 1/2 x 50 |" in table
 
 
 def test_summarize_ignores_unmeasured_values():

@@ -22,6 +22,7 @@ METRIC_LABELS = {
     "is_reached": "is_reached % (thesis metric: TCP in grasp region at close)",
     "is_aimed": "is_aimed % (commanded grasp point in grasp region)",
     "is_success": "is_success % (lifted and held)",
+    "grasp_err_mm": "grasp error mm (median TCP-to-object-centre at close)",
 }
 REUSED_NOTE = (
     "\\* at least one replicate's checkpoint came from the shared cache (trained by an earlier invocation or "
@@ -51,6 +52,27 @@ def summarize(values) -> dict:
         "min": float(v.min()),
         "max": float(v.max()),
     }
+
+
+def grasp_error_mm(evaluation: dict) -> float | None:
+    """Median distance (mm, base frame, x-y plane) from the TCP to the object's centre when the
+    gripper closed, over one evaluation's episodes; read from its env episode log.
+
+    ``is_reached`` only says whether the TCP was inside the grasp region; this says by how much a
+    policy misses, e.g. a policy that grasps a rectangle near its ends lifts it and is not
+    reached. None when the log is gone (``results/_shared`` deleted) or no episode closed.
+    """
+    from lerobot_eam.pipeline import seeded_episodes
+
+    if not evaluation.get("eval_dir") or not evaluation.get("seeds"):
+        return None
+    first, last = evaluation["seeds"]
+    errors_m = [
+        float(np.hypot(r["tcp_xy_at_close"][0] - r["target_pose"][0], r["tcp_xy_at_close"][1] - r["target_pose"][1]))
+        for r in seeded_episodes(Path(evaluation["eval_dir"]) / "episodes.jsonl")
+        if first <= r["seed"] <= last and r.get("tcp_xy_at_close") is not None
+    ]
+    return 1000.0 * float(np.median(errors_m)) if errors_m else None
 
 
 def load_runs(exp_dir: Path) -> list[dict]:
@@ -87,6 +109,7 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "is_success": summarize(e["is_success_pct"] for e in evals),
                     # Logged since the metric exists; older evaluations show a dash.
                     "is_aimed": summarize(e.get("is_aimed_pct") for e in evals),
+                    "grasp_err_mm": summarize(grasp_error_mm(e) for e in evals),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
                     "train_reused": any(r["model"].get("reused") for r in cell),
@@ -154,7 +177,10 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         has_thesis = any(r["thesis_is_reached"] is not None or r["thesis_is_success"] is not None for r in rows)
         header = ["training data", "model", "test", METRIC_LABELS["is_reached"]]
         header += ["thesis %"] if has_thesis else []
-        header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"], "replicates x episodes"]
+        show_err = any(r["grasp_err_mm"]["n"] for r in rows)
+        header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"]]
+        header += [METRIC_LABELS["grasp_err_mm"]] if show_err else []
+        header += ["replicates x episodes"]
         header += ["train s / run"] if show_train else []
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in rows:
@@ -165,7 +191,9 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
                 ref = r["thesis_is_reached"]
                 cells.append(_fmt_value(ref) if ref is not None else (_fmt_value(r["thesis_is_success"]) + " (lift)"
                                                                        if r["thesis_is_success"] is not None else "–"))
-            cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"]), reps_cell]
+            cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"])]
+            cells += [fmt_stat(r["grasp_err_mm"])] if show_err else []
+            cells.append(reps_cell)
             if show_train:
                 cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
             lines.append("| " + " | ".join(cells) + " |")
