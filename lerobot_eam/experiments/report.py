@@ -62,7 +62,7 @@ def grasp_error_mm(evaluation: dict) -> float | None:
     policy misses, e.g. a policy that grasps a rectangle near its ends lifts it and is not
     reached. None when the log is gone (``results/_shared`` deleted) or no episode closed.
     """
-    from lerobot_eam.pipeline import seeded_episodes
+    from lerobot_eam.pipeline import seeded_episodes  # lazy: keeps report imports light
 
     if not evaluation.get("eval_dir") or not evaluation.get("seeds"):
         return None
