@@ -17,17 +17,15 @@ from lerobot_eam.envs.panda_grasp import PandaGraspEnv, wrap_half_turn
 from lerobot_eam.envs.schedule import schedule_action
 
 
-def grasp_height_m(object_half_height_m: float) -> float:
-    """TCP height for a grasp at the object's mid height (never lower than 1.2 cm)."""
-    return max(object_half_height_m, 0.012)
-
-
 @dataclass
 class ScriptedGraspExpert:
     """Plans one grasp per episode from the env's ground truth and plays the schedule.
 
     ``grasp_fraction`` scales the env's grasp region (0.5 = the inner half) so that sampled grasp
-    points keep a margin from its edge.
+    points keep a margin from its edge. The grasp height is the env config's
+    :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_height_m`. ``schedule`` is in
+    control steps of the env it runs in: for an env at another rate than
+    :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS` pass that env config's ``schedule``.
 
     Example:
         >>> expert = ScriptedGraspExpert(np.random.default_rng(0))
@@ -53,8 +51,7 @@ class ScriptedGraspExpert:
         period = math.pi / 2 if env.config.object == "cube" else math.pi
         grasp_yaw = (yaw + period / 2) % period - period / 2
         grasp_yaw = wrap_half_turn(grasp_yaw)
-        z_grasp = grasp_height_m(env.config.object_half_size_m[2])
-        self.grasp = np.array([gx_w, gy_w, z_grasp, grasp_yaw], dtype=np.float32)
+        self.grasp = np.array([gx_w, gy_w, env.config.grasp_height_m, grasp_yaw], dtype=np.float32)
         return self.grasp
 
     def action(self, step: int) -> np.ndarray:

@@ -26,7 +26,7 @@ rotating the map by ``-theta`` first.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -85,21 +85,12 @@ class Workspace:
         """(metres per row, metres per column)."""
         return (self.size_m[0] / self.height_px, self.size_m[1] / self.width_px)
 
-    def with_grid(self, height_px: int, width_px: int) -> Workspace:
-        """The same workspace sampled on another grid (e.g. a different camera resolution)."""
-        return Workspace(
-            self.x_min_m, self.x_max_m, self.y_min_m, self.y_max_m, height_px, width_px, self.camera_yaw_rad
-        )
-
     # -- containment ----------------------------------------------------------------------
     def contains(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
         return (
             self.x_min_m + margin_m <= x_m <= self.x_max_m - margin_m
             and self.y_min_m + margin_m <= y_m <= self.y_max_m - margin_m
         )
-
-    def contains_pixel(self, row: float, col: float) -> bool:
-        return -0.5 <= row <= self.height_px - 0.5 and -0.5 <= col <= self.width_px - 0.5
 
     # -- the mapping ------------------------------------------------------------------------
     def _rotate_offset(self, du: np.ndarray, dv: np.ndarray, angle_rad: float) -> tuple[np.ndarray, np.ndarray]:
@@ -175,15 +166,29 @@ class Workspace:
 class WorkspaceConfig:
     """Config fields that define the workspace; shared by the env and the policy configs.
 
+    Defaults are :class:`Workspace`'s. The env config renders its camera over this rectangle and
+    the policy config decodes its maps into it, so the two must agree: the policy checks its
+    values against the env config recorded in the training dataset when training starts
+    (:meth:`lerobot_eam.policies.eam.configuration_eam.EAMConfig.validate_dataset`).
+
     The image grid size comes from the camera (env) or the image feature (policy), so it is an
     argument of :meth:`make_workspace`, not a field.
+
+    Attributes:
+        workspace_x_min_m, workspace_x_max_m, workspace_y_min_m, workspace_y_max_m: the workspace
+            rectangle in the base frame, metres.
+        camera_yaw_deg: yaw of the top camera about the workspace centre, degrees (thesis 8.1).
     """
 
-    workspace_x_min_m: float = 0.25
-    workspace_x_max_m: float = 0.75
-    workspace_y_min_m: float = -0.25
-    workspace_y_max_m: float = 0.25
-    camera_yaw_deg: float = 0.0
+    workspace_x_min_m: float = Workspace.x_min_m
+    workspace_x_max_m: float = Workspace.x_max_m
+    workspace_y_min_m: float = Workspace.y_min_m
+    workspace_y_max_m: float = Workspace.y_max_m
+    camera_yaw_deg: float = math.degrees(Workspace.camera_yaw_rad)
+
+    def workspace_settings(self) -> dict[str, float]:
+        """The fields above by name: what an env config and a policy config must agree on."""
+        return {f.name: getattr(self, f.name) for f in fields(WorkspaceConfig)}
 
     def make_workspace(self, image_size_px: int) -> Workspace:
         return Workspace(

@@ -28,10 +28,10 @@ spatially to the field's base filter (and, for group convs, to its group axis), 
   basis rotated analytically by the residual only; hence C8's 90-degree rotations are exactly
   equivariant and only the 45-degree ones are approximate (the input's own rotation is not a grid
   operation anyway). Mirrors in D_n with n not in {1, 2, 4} are evaluated analytically as well
-  (equal to the grid flip up to float64 rounding). Measured on band-limited 64x64 disk images (8 seeds): a
-  C8 lifting conv alone has 1.3% relative 45-degree error, lift + ReLU + group conv 3.1%, plain
-  convs with the same channels 23%; every further ReLU adds frequencies that a 3x3 grid cannot rotate, so the error
-  of deep stacks grows (see :mod:`lerobot_eam.backbones.unet`).
+  (equal to the grid flip up to float64 rounding). A shallow C8 stack (lift, ReLU, group conv) is
+  close to equivariant at 45 degrees and far closer than plain convs with the same channels
+  (``tests/test_backbones.py`` asserts the bound); every further ReLU adds frequencies that a 3x3
+  grid cannot rotate, so the error of deep stacks grows (see :mod:`lerobot_eam.backbones.unet`).
 
 Exactness of the other layers under rotations by multiples of 90 degrees and mirrors:
 

@@ -22,10 +22,10 @@ Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors 
 size. H and W must be divisible by ``2**depth``.
 
 Non-grid angles (C8's 45 degrees) are only approximate, and the approximation degrades with depth:
-on 64x64 band-limited disk images at init (8 seeds, see ``tests/test_backbones.py``) the relative
-45-degree error is C8 0.27 vs plain 0.65 at depth 2, but C8 0.70 vs plain 0.79 at depth 3: each
-ReLU adds frequencies the 3x3 grid cannot rotate, and the 8x8 bottleneck is coarse. Plain convs use
-He initialisation like the group convs, so both start from comparable activation scales.
+each ReLU adds frequencies the 3x3 grid cannot rotate, and the 8x8 bottleneck is coarse, so C8's
+advantage over the plain UNet at 45 degrees shrinks from depth 2 to depth 3 (RESULTS.md, "Backbones:
+equivariance at init", ``benchmarks/bench_equivariance.py``). Plain convs use He initialisation
+like the group convs, so both start from comparable activation scales.
 """
 
 from __future__ import annotations

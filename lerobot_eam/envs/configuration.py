@@ -2,14 +2,24 @@
 
 The LeRobot env config (`eam_panda`, ``lerobot_eam.envs.lerobot_env``) inherits these fields, so
 ``lerobot-eval --env.type=eam_panda --env.object=rect --env.rotation=random --env.region=full
---env.distractors=3`` sets exactly the fields below.
+--env.distractors=3`` sets exactly the fields below. The EAM policy config takes its defaults
+for what it shares with the env (workspace, camera yaw, control rate, grasp height, image key)
+from here, and checks them against the env config a training dataset records
+(:data:`GENERATION_FILE`, read by :func:`recorded_env_config`).
 """
 
 from __future__ import annotations
 
+import json
+import logging
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
+
+logger = logging.getLogger(__name__)
 
 OBJECTS = ("cube", "rect")
 ROTATIONS = ("none", "90", "random")
@@ -21,11 +31,34 @@ OBJECT_HALF_SIZES_M = {
     "cube": (0.02, 0.02, 0.02),
     "rect": (0.045, 0.015, 0.02),
 }
+# Lowest TCP height of a grasp: the finger tips reach ~7 mm below the TCP and must clear the table.
+MIN_GRASP_HEIGHT_M = 0.012
+
+# Control rate of the env (Hz) and the rate the grasp schedule's step counts are given at.
+DEFAULT_FPS = 10
+
+# Keys of the env's ``obs["pixels"]``; a LeRobot dataset stores camera ``c`` as ``image_key(c)``.
+TOP_CAMERA = "top"
+HOME_CAMERA = "top_home"
+WRIST_CAMERA = "wrist"
+
+
+def image_key(camera: str) -> str:
+    """The LeRobot feature key of an env camera, e.g. ``"observation.images.top_home"``."""
+    return f"{OBS_IMAGES}.{camera}"
+
+
+# What EAM predicts from: the top image taken at reset, with the parked arm outside the view.
+HOME_IMAGE_KEY = image_key(HOME_CAMERA)
+
+# A generated dataset's record of its generation parameters, env config included, relative to
+# the dataset root (written by ``datasets_gen``).
+GENERATION_FILE = "meta/eam_generation.json"
 
 
 @dataclass
 class GraspSchedule:
-    """Fixed-duration hover / descend / close / lift / hold schedule, in control steps at 10 Hz.
+    """Fixed-duration hover / descend / close / lift / hold schedule, in control steps at :data:`DEFAULT_FPS`.
 
     The scripted expert and the EAM action head both turn one grasp point into per-step actions
     through :meth:`lerobot_eam.envs.schedule.schedule_action`, so demonstrations and policy
@@ -43,8 +76,8 @@ class GraspSchedule:
     hold_steps: int = 4
 
     def scaled_to_fps(self, fps: int) -> GraspSchedule:
-        """The same motion at another control rate (step counts above are for 10 Hz)."""
-        k = fps / 10.0
+        """The same motion at another control rate, Hz (the step counts above are at :data:`DEFAULT_FPS`)."""
+        k = fps / DEFAULT_FPS
         steps = ("approach_steps", "descend_steps", "close_steps", "lift_steps", "hold_steps")
         return replace(self, **{name: max(1, round(getattr(self, name) * k)) for name in steps})
 
@@ -70,15 +103,17 @@ class PandaGraspConfig(WorkspaceConfig):
         camera_yaw_deg: yaw of the top camera about the workspace centre (thesis 8.1).
         live_camera: return the live top image every step (key ``top``). Off, steps render
             nothing and only ``top_home`` (rendered once, at reset) is returned: all a map
-            policy that plans once from the home view reads, and ~6x cheaper per step (offscreen
-            rendering dominates a step on CPU).
+            policy that plans once from the home view reads, and much cheaper per step
+            (offscreen rendering dominates a step on CPU; RESULTS.md, "Env and recording
+            throughput").
         home_camera: also return the top image taken at reset (key ``top_home``): once the arm
             moves it hides the workspace, and EAM predicts from the unoccluded home view.
         wrist_camera: also return an eye-in-hand image (key ``wrist``), same size.
         fps: control rate, Hz; each step runs ``physics_substeps`` MuJoCo steps of 1/(fps*substeps) s.
         max_tcp_speed_m_s / max_tcp_z_speed_m_s / max_yaw_rate_rad_s: speed limits of the
-            straight-line TCP motion (overall, vertical, yaw). Lifting faster than ~0.3 m/s near
-            the robot base swings the folded arm enough to shake a rectangle out of the fingers.
+            straight-line TCP motion (overall, vertical, yaw). The vertical limit is the lower
+            one because a fast lift near the robot base swings the folded arm enough to shake a
+            rectangle out of the fingers.
         episode_length: steps before truncation (``max_episode_steps``).
         terminate_on_success: end the episode once the object is lifted and held.
         render_size: side of ``render()`` frames (overview camera), pixels.
@@ -96,7 +131,7 @@ class PandaGraspConfig(WorkspaceConfig):
     live_camera: bool = True
     home_camera: bool = True
     wrist_camera: bool = False
-    fps: int = 10
+    fps: int = DEFAULT_FPS
     physics_substeps: int = 50
     max_tcp_speed_m_s: float = 0.6
     max_tcp_z_speed_m_s: float = 0.25
@@ -132,8 +167,10 @@ class PandaGraspConfig(WorkspaceConfig):
     @property
     def camera_names(self) -> list[str]:
         """The keys of ``obs["pixels"]``, in order (datasets store them as ``observation.images.<key>``)."""
-        return (["top"] if self.live_camera else []) + (["top_home"] if self.home_camera else []) + (
-            ["wrist"] if self.wrist_camera else []
+        return (
+            ([TOP_CAMERA] if self.live_camera else [])
+            + ([HOME_CAMERA] if self.home_camera else [])
+            + ([WRIST_CAMERA] if self.wrist_camera else [])
         )
 
     @property
@@ -147,6 +184,18 @@ class PandaGraspConfig(WorkspaceConfig):
     @property
     def control_dt_s(self) -> float:
         return 1.0 / self.fps
+
+    @property
+    def grasp_height_m(self) -> float:
+        """TCP height of a grasp, base-frame z above the table top, metres: the target's mid height
+        (never below :data:`MIN_GRASP_HEIGHT_M`). The expert grasps there; the EAM policy, which
+        decodes only (x, y), takes its default from here."""
+        return max(self.object_half_size_m[2], MIN_GRASP_HEIGHT_M)
+
+    @property
+    def schedule(self) -> GraspSchedule:
+        """The expert's grasp schedule at this env's control rate."""
+        return GraspSchedule().scaled_to_fps(self.fps)
 
     def region_box_m(self) -> tuple[float, float, float, float]:
         """Spawn region of the target centre as (x_min, x_max, y_min, y_max), base frame, metres.
@@ -194,4 +243,35 @@ class PandaGraspConfig(WorkspaceConfig):
         return cls(**values)
 
 
-__all__ = ["GraspSchedule", "PandaGraspConfig", "OBJECT_HALF_SIZES_M"]
+def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
+    """The env config a dataset was generated with, from its :data:`GENERATION_FILE`.
+
+    None when the dataset has no record: datasets not made by ``datasets_gen``, or made by it and
+    then edited with LeRobot's tools (``lerobot-edit-dataset --operation.type merge`` keeps only
+    LeRobot's own metadata). Fields the record has and this version does not know are ignored
+    with a warning, fields it lacks take their defaults.
+    """
+    path = Path(dataset_root) / GENERATION_FILE
+    if not path.is_file():
+        return None
+    try:
+        env = json.loads(path.read_text())["identity"]["env"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{path} is not a generation record with an env config ({e!r}): regenerate the dataset") from e
+    known = {f.name for f in fields(PandaGraspConfig)}
+    unknown = sorted(set(env) - known)
+    if unknown:
+        logger.warning("%s: ignoring env fields this version does not know: %s", path, unknown)
+    return PandaGraspConfig(**{k: v for k, v in env.items() if k in known})
+
+
+__all__ = [
+    "DEFAULT_FPS",
+    "GENERATION_FILE",
+    "HOME_IMAGE_KEY",
+    "OBJECT_HALF_SIZES_M",
+    "GraspSchedule",
+    "PandaGraspConfig",
+    "image_key",
+    "recorded_env_config",
+]

@@ -19,10 +19,6 @@ from lerobot_eam.envs.scene import ARM_JOINTS, PARK_QPOS
 R_DOWN = np.diag([1.0, -1.0, -1.0])
 
 
-class UnreachableTargetError(ValueError):
-    """IK could not bring the TCP within tolerance of a requested pose."""
-
-
 def tcp_rotation(yaw_rad: float) -> np.ndarray:
     """Rotation matrix (base frame) of the TCP pointing down, turned by ``yaw_rad`` about base z."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)

@@ -10,9 +10,9 @@ from dataclasses import dataclass, field, fields
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.configuration import PandaGraspConfig, image_key
 
 
 @EnvConfig.register_subclass("eam_panda")
@@ -26,7 +26,9 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
     """
 
     task: str | None = "PandaGrasp-v0"
-    fps: int = 10
+    # EnvConfig declares fps = 30 and, as the first base, its default would win over
+    # PandaGraspConfig's: restate the env's own.
+    fps: int = PandaGraspConfig.fps
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -43,7 +45,7 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
         self.features_map = {
             ACTION: ACTION,
             "agent_pos": OBS_STATE,
-            **{f"pixels/{c}": f"{OBS_IMAGES}.{c}" for c in cams},
+            **{f"pixels/{c}": image_key(c) for c in cams},
         }
 
     @property

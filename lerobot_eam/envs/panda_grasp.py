@@ -13,7 +13,13 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
-from lerobot_eam.envs.configuration import PandaGraspConfig  # noqa: E402
+from lerobot_eam.envs.configuration import (  # noqa: E402
+    DEFAULT_FPS,
+    HOME_CAMERA,
+    TOP_CAMERA,
+    WRIST_CAMERA,
+    PandaGraspConfig,
+)
 from lerobot_eam.envs.ik import TcpIK  # noqa: E402
 from lerobot_eam.envs.scene import (  # noqa: E402
     ARM_JOINTS,
@@ -79,7 +85,7 @@ class PandaGraspEnv(gym.Env):
         >>> obs, info = env.reset(seed=0)
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": DEFAULT_FPS}
 
     def __init__(self, config: PandaGraspConfig | dict | None = None, render_mode: str | None = "rgb_array", **overrides):
         super().__init__()
@@ -360,11 +366,11 @@ class PandaGraspEnv(gym.Env):
         return self._renderer.render().copy()
 
     def _observation(self, top: np.ndarray | None) -> dict:
-        pixels = {"top": top} if self.config.live_camera else {}
+        pixels = {TOP_CAMERA: top} if self.config.live_camera else {}
         if self.config.home_camera:
-            pixels["top_home"] = self._home_image.copy()  # a fresh array per observation (users keep them)
+            pixels[HOME_CAMERA] = self._home_image.copy()  # a fresh array per observation (users keep them)
         if self.config.wrist_camera:
-            pixels["wrist"] = self._render_camera("wrist")
+            pixels[WRIST_CAMERA] = self._render_camera("wrist")
         return {"pixels": pixels, "agent_pos": self.tcp_state()}
 
     def tcp_state(self) -> np.ndarray:

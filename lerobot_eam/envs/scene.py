@@ -26,8 +26,8 @@ ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
 FINGER_MAX_OPENING_M = 0.04  # per finger; ctrl range of the finger actuators
 
-# TCP between the finger pads: 0.0429 m beyond site `end_effector` along its +z
-# (measured, see REFERENCE.md); `end_effector` sits at z = 0.210 in panda0_link7.
+# TCP between the finger pads: 0.0429 m beyond site `end_effector` along its +z (measured in
+# gymnasium-robotics' Panda model); `end_effector` sits at z = 0.210 in panda0_link7.
 TCP_OFFSET_IN_LINK7_M = 0.210 + 0.0429
 
 # Park pose: TCP at (0.142, 0, 0.474) m pointing down, whole arm outside the top camera's view.
@@ -133,8 +133,9 @@ def _scene_xml(spec: SceneSpec) -> str:
 <mujoco model="eam_panda_grasp">
   <include file="franka_assets/assets.xml"/>
   <compiler angle="radian" autolimits="true"/>
-  <!-- Elliptic friction cone with impratio 10 is what keeps a grasped object from sliding out
-       (REFERENCE.md: stock physics dropped objects within 10 s). -->
+  <!-- Elliptic friction cone with impratio 10 is what keeps a grasped object from sliding out:
+       with MuJoCo's default cone a held box slid out of the fingers within 10 s, and gravity
+       compensation alone did not prevent it. -->
   <option timestep="0.002" cone="elliptic" impratio="10" integrator="implicitfast"/>
   <visual>
     <!-- No shadows, no multisampling: 20x faster software rendering, images stay crisp. -->

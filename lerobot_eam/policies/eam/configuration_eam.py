@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import logging
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_eam.envs.configuration import GraspSchedule
+from lerobot_eam.envs.configuration import (
+    GENERATION_FILE,
+    HOME_IMAGE_KEY,
+    GraspSchedule,
+    PandaGraspConfig,
+    recorded_env_config,
+)
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
+
+logger = logging.getLogger(__name__)
 
 BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
 MAP_TYPES = ("gradient", "one_hot")
@@ -42,24 +53,31 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         depth: down-sampling levels; image sides must be divisible by ``2**depth``.
         padding_mode: conv padding, ``"zeros"`` (default, the thesis' CNNs), ``"reflect"``,
             ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border;
-            ``"reflect"`` hides it on the uniform table. On the translation test (RESULTS.md)
-            the zero-padded nets generalised from the training strip and reflect made D4 worse.
+            ``"reflect"`` hides it on the uniform table. RESULTS.md, "Translation test", compares
+            the two.
         head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
             near-zero weights and the bias ``logit(mean target value)``, so training begins at the
-            loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head;
-            its random offset put the initial sigmoid map far from the targets for some seeds
-            (initial L1+MSE 0.79-0.96 vs 0.08 for the best constant), and those G-CNNs had not
-            learnt a peak after 400 steps (RESULTS.md, sample sizes).
+            loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
+            whose random offset can start the sigmoid map far from the targets; RESULTS.md,
+            "Accuracy on sample sizes", reports what that did to G-CNN trainings.
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"l1_mse"`` (thesis Eq. 7.7) or ``"softmax_ce"`` (image-wide softmax, Transporter).
-        workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1.
+        workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1
+            (:class:`~lerobot_eam.workspace.WorkspaceConfig`, the env's defaults). They must be the
+            env's: the map is decoded into this rectangle.
         subpixel: refine the argmax to sub-pixel precision when decoding.
         replan: ``"once"`` (decode on the first frame after ``reset()``, the thesis' protocol) or
             ``"every_step"``.
-        grasp_height_m / grasp_yaw_rad: TCP height and yaw of the grasp (the map gives x, y only).
-        schedule: the hover / descend / close / lift schedule (same as the expert's), at 10 Hz;
-            ``fps`` scales it to the env's control rate.
+        grasp_height_m / grasp_yaw_rad: TCP height (base-frame z above the table top, metres) and
+            yaw (rad) of the grasp; the map gives x, y only. The height defaults to the expert's
+            (:attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_height_m`).
+        schedule: the hover / descend / close / lift schedule (same as the expert's), in steps at
+            :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS`; ``fps`` (the env's control rate,
+            Hz) scales it.
         overlay_dir: if set, every decode writes an overlay PNG (input, map, decoded target) there.
+
+    At training start :meth:`validate_dataset` checks the settings shared with the env (workspace,
+    camera yaw, fps, grasp height, image size) against the dataset's generation record.
     """
 
     n_obs_steps: int = 1
@@ -81,15 +99,15 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     head_init: str = "prior"
     map_type: str = "gradient"
     loss: str = "l1_mse"
-    image_key: str = "observation.images.top_home"
+    image_key: str = HOME_IMAGE_KEY
     label_key: str = "grasp_target"
 
     subpixel: bool = False
     replan: str = "once"
-    grasp_height_m: float = 0.02
+    grasp_height_m: float = PandaGraspConfig().grasp_height_m
     grasp_yaw_rad: float = 0.0
     schedule: GraspSchedule = field(default_factory=GraspSchedule)
-    fps: int = 10
+    fps: int = PandaGraspConfig.fps
     overlay_dir: str | None = None
     max_overlays: int = 100
 
@@ -168,6 +186,56 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         state = self.input_features.get(OBS_STATE)
         if state is not None and state.type is FeatureType.STATE and tuple(state.shape) != (5,):
             raise ValueError(f"observation.state must be the 5-D TCP state, got shape {tuple(state.shape)}")
+
+    def validate_dataset(self, dataset_meta) -> None:
+        """Refuse a training dataset whose env disagrees with this config; LeRobot's training start.
+
+        ``dataset_meta`` is LeRobot's ``LeRobotDatasetMetadata`` (``.root``, ``.fps``). ``fps``
+        must be the dataset's. The workspace rectangle, camera yaw, grasp height and image size
+        must be those of the env config in the dataset's generation record
+        (:data:`~lerobot_eam.envs.configuration.GENERATION_FILE`): otherwise the policy would
+        decode its maps into another scene than the images show. A dataset without that record
+        (not made by ``datasets_gen``, or merged with ``lerobot-edit-dataset``) trains, with a
+        warning. Raises ``ValueError`` naming each disagreeing value on both sides.
+        """
+        root = Path(dataset_meta.root)
+        name = getattr(dataset_meta, "repo_id", None) or root.name
+        # (this config's side, its value, the dataset's side, its value, the flag that fixes it)
+        found: list[tuple[str, object, str, object, str | None]] = []
+        if int(dataset_meta.fps) != self.fps:
+            found.append(("policy.fps", self.fps, "fps (meta/info.json)", int(dataset_meta.fps), "fps"))
+        env = recorded_env_config(root)
+        if env is None:
+            logger.warning(
+                "dataset %s (%s) has no %s (not made by datasets_gen, or edited with lerobot-edit-dataset, "
+                "which keeps only LeRobot's metadata): training anyway, but nothing checks that this policy's "
+                "workspace and camera yaw %s are those its images were rendered with",
+                name, root, GENERATION_FILE, self.workspace_settings(),
+            )
+        else:
+            shared = {**self.workspace_settings(), "grasp_height_m": self.grasp_height_m}
+            recorded = {**env.workspace_settings(), "grasp_height_m": env.grasp_height_m}
+            found += [
+                (f"policy.{k}", v, f"env {k}", recorded[k], k)
+                for k, v in shared.items()
+                if not math.isclose(v, recorded[k], abs_tol=1e-9)
+            ]
+            if env.image_size != self.image_size_px:
+                found.append((f"{self.image_key} size, px", self.image_size_px, "env.image_size", env.image_size, None))
+        if not found:
+            return
+        lines = [f"  {mine} = {a}, but the dataset's {theirs} = {b}" for mine, a, theirs, b, _ in found]
+        flags = " ".join(f"--policy.{flag}={b}" for _, _, _, b, flag in found if flag)
+        fix = (
+            f"Train with the dataset's values ({flags}) or on a dataset generated with this policy's."
+            if flags
+            else "The dataset's images do not match its own record: regenerate it."
+        )
+        raise ValueError(
+            f"the EAM policy config disagrees with dataset {name} ({root}; env from {GENERATION_FILE}):\n"
+            + "\n".join(lines)
+            + f"\n{fix}"
+        )
 
     # -- derived -------------------------------------------------------------------------------
     @property

@@ -43,9 +43,11 @@ class EAMPolicy(PreTrainedPolicy):
     config_class = EAMConfig
     name = "eam"
 
-    def __init__(self, config: EAMConfig, dataset_stats: dict | None = None, **kwargs):
+    def __init__(self, config: EAMConfig, dataset_stats: dict | None = None, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
+        if dataset_meta is not None:  # LeRobot's training start; evaluation loads without a dataset
+            config.validate_dataset(dataset_meta)
         self.config = config
         self.backbone = make_backbone(
             config.backbone, in_channels=3, base_width=config.base_width, depth=config.depth, kernel_size=config.kernel_size,
