@@ -38,7 +38,8 @@ def test_expert_grasp_points_lie_in_the_grasp_region_and_align_with_the_object()
         for seed in range(10):
             env.reset(seed=seed)
             x, y, _, yaw = env.target_pose_now()
-            gx, gy, _, gyaw = expert.plan(env)
+            gx, gy, gz, gyaw = expert.plan(env)
+            assert gz == pytest.approx(env.config.grasp_height_m)  # the height the EAM policy defaults to
             c, s = np.cos(yaw), np.sin(yaw)
             u, v = c * (gx - x) + s * (gy - y), -s * (gx - x) + c * (gy - y)
             hx, hy = env.grasp_region_half_m()
