@@ -1,13 +1,50 @@
-"""``python -m datasets_gen [generate flags]`` or ``python -m datasets_gen push ...``."""
+"""``python -m datasets_gen [generate flags]``, or the sub-commands ``merge``, ``repair``, ``push``.
+
+The generate flags are built from :class:`GenerationConfig`, the env fields of
+:class:`PandaGraspConfig` listed in ``ENV_FLAGS`` and :class:`RunOptions`: each default is the
+dataclass field's own.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot_eam.envs.configuration import PandaGraspConfig
+from datasets_gen import options
+from datasets_gen.generate import GenerationConfig
+from datasets_gen.options import cli
+from lerobot_eam.envs.configuration import OBJECTS, ROTATIONS, PandaGraspConfig
+
+GENERATION_FLAGS = ("repo_id", "num_locations", "grasps_per_location", "seed", "video", "checkpoint_every")
+# The env fields a dataset is generated with; the other PandaGraspConfig fields keep their defaults.
+ENV_FLAGS = {
+    "object": cli("target shape", choices=OBJECTS),
+    "rotation": cli("target yaw at reset", choices=ROTATIONS),
+    "region": cli("full | lower20 | left | right | box:x_min,x_max,y_min,y_max"),
+    "distractors": cli("other shapes in the scene, 0-8"),
+    "image_size": cli("side of the top image, px"),
+    "fps": cli("control rate, Hz"),
+    "wrist_camera": cli("also record an eye-in-hand image"),
+}
+
+
+@dataclass
+class RunOptions:
+    """How a generation runs (none of it changes the dataset's content)."""
+
+    hub_dir: str | None = field(
+        default=None, metadata=cli("local hub directory (dataset goes to <hub-dir>/<repo-id>; default $HF_LEROBOT_HOME)")
+    )
+    root: str | None = field(default=None, metadata=cli("explicit dataset directory (overrides --hub-dir)"))
+    resume: bool = field(default=False, metadata=cli("complete an existing dataset to the requested count", action="store_true"))
+    workers: int = field(default=1, metadata=cli("generate in N processes and merge (same episodes as one process)"))
+    shard: str | None = field(
+        default=None, metadata=cli("generate only part i of N ('i/N', 0-based) into --root; combine the parts with `merge`")
+    )
+    no_progress: bool = field(default=False, metadata=cli("no progress bar", action="store_true"))
 
 
 def default_hub_dir() -> str:
@@ -20,25 +57,31 @@ def _generate_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m datasets_gen",
         description="Record scripted-expert grasp demonstrations as a LeRobotDataset v3 "
-        "(sub-command `push` publishes an existing one).",
+        "(sub-commands: `merge` combines shards, `repair` rolls back a killed write, `push` publishes a dataset).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--repo-id", required=True, help="dataset id 'user/name'")
-    p.add_argument("--hub-dir", default=None, help="local hub directory (dataset goes to <hub-dir>/<repo-id>; default $HF_LEROBOT_HOME)")
-    p.add_argument("--root", default=None, help="explicit dataset directory (overrides --hub-dir)")
-    p.add_argument("--num-locations", type=int, default=75, help="object placements")
-    p.add_argument("--grasps-per-location", type=int, default=1, help="expert grasps (random grasp points) per placement")
-    p.add_argument("--object", default="cube", choices=["cube", "rect"])
-    p.add_argument("--rotation", default="none", choices=["none", "90", "random"])
-    p.add_argument("--region", default="full", help="full | lower20 | left | right | box:x_min,x_max,y_min,y_max")
-    p.add_argument("--distractors", type=int, default=0)
-    p.add_argument("--image-size", type=int, default=64, help="side of the top image, px")
-    p.add_argument("--fps", type=int, default=10, help="control rate, Hz")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=False, help="store images as AV1 video (default: PNG frames)")
-    p.add_argument("--wrist-camera", action=argparse.BooleanOptionalAction, default=False, help="also record an eye-in-hand image")
-    p.add_argument("--resume", action="store_true", help="complete an existing dataset to the requested count")
-    p.add_argument("--checkpoint-every", type=int, default=5, help="publish a finalized dataset every N episodes")
-    p.add_argument("--no-progress", action="store_true")
+    options.add_fields(p, GenerationConfig, GENERATION_FLAGS)
+    options.add_fields(p, PandaGraspConfig, ENV_FLAGS, extra=ENV_FLAGS)
+    options.add_fields(p, RunOptions, [f for f in RunOptions.__dataclass_fields__])
+    return p
+
+
+def _merge_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m datasets_gen merge",
+        description="Merge datasets generated with --shard i/N (any order) into one, keeping the generation record and card.",
+    )
+    p.add_argument("--roots", nargs="+", required=True, help="the shard datasets")
+    p.add_argument("--root", required=True, help="the merged dataset (must not exist)")
+    return p
+
+
+def _repair_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m datasets_gen repair",
+        description="Roll back the episode a killed generator was writing, leaving the committed ones (what every run does first).",
+    )
+    p.add_argument("--root", required=True, help="the dataset")
     return p
 
 
@@ -52,9 +95,22 @@ def _push_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _generate(argv: list[str]) -> tuple[dict, str]:
+    from datasets_gen.generate import Shard, generate
+
+    a = _generate_parser().parse_args(argv)
+    run = RunOptions(**options.values(a, RunOptions, RunOptions.__dataclass_fields__))
+    root = run.root or os.path.join(run.hub_dir or default_hub_dir(), a.repo_id)
+    env_cfg = PandaGraspConfig(**options.values(a, PandaGraspConfig, ENV_FLAGS))
+    cfg = GenerationConfig(root=str(Path(root)), env=env_cfg, **options.values(a, GenerationConfig, GENERATION_FLAGS))
+    shard = Shard.parse(run.shard) if run.shard else None
+    record = generate(cfg, resume=run.resume, progress=not run.no_progress, workers=run.workers, shard=shard)
+    return record, root
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    from datasets_gen.generate import GenerationConfig, GenerationError, generate
+    from datasets_gen.generate import GenerationError
 
     try:
         if argv and argv[0] == "push":
@@ -63,30 +119,19 @@ def main(argv: list[str] | None = None) -> int:
             a = _push_parser().parse_args(argv[1:])
             push(a.root, a.hub_dir, a.repo_id, to_hub=a.to_hub, overwrite=a.overwrite)
             return 0
-        if argv and argv[0] == "generate":
-            argv = argv[1:]
-        a = _generate_parser().parse_args(argv)
-        root = a.root or os.path.join(a.hub_dir or default_hub_dir(), a.repo_id)
-        env_cfg = PandaGraspConfig(
-            object=a.object,
-            rotation=a.rotation,
-            region=a.region,
-            distractors=a.distractors,
-            image_size=a.image_size,
-            fps=a.fps,
-            wrist_camera=a.wrist_camera,
-        )
-        cfg = GenerationConfig(
-            repo_id=a.repo_id,
-            root=str(Path(root)),
-            num_locations=a.num_locations,
-            grasps_per_location=a.grasps_per_location,
-            seed=a.seed,
-            video=a.video,
-            env=env_cfg,
-            checkpoint_every=a.checkpoint_every,
-        )
-        record = generate(cfg, resume=a.resume, progress=not a.no_progress)
+        if argv and argv[0] == "merge":
+            from datasets_gen.merge import merge
+
+            a = _merge_parser().parse_args(argv[1:])
+            record, root = merge(a.roots, a.root), a.root
+        elif argv and argv[0] == "repair":
+            from datasets_gen.generate import open_dataset, read_generation_record
+
+            a = _repair_parser().parse_args(argv[1:])
+            open_dataset(a.root)
+            record, root = read_generation_record(Path(a.root)), a.root
+        else:
+            record, root = _generate(argv[1:] if argv and argv[0] == "generate" else argv)
     except (GenerationError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

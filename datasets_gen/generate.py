@@ -1,17 +1,25 @@
 """Record scripted-expert demonstrations as a LeRobotDataset v3.
 
-Crash safety: the published dataset at ``root`` is only ever replaced by a *finalized* copy.
-Episodes are written into a staging copy next to it (``.<name>.staging``), finalized every
-``checkpoint_every`` episodes and swapped in with two renames; a half-done swap is repaired on
-the next run. SIGINT finishes the current episode and publishes everything recorded; SIGKILL
-leaves the last published dataset (loadable, at most ``checkpoint_every - 1`` episodes behind),
-and ``--resume`` completes it to the requested count without duplicates.
+Crash safety (:mod:`datasets_gen.store`): every episode is written in its own LeRobot writer
+session and committed by the generation record (``meta/eam_generation.json``); the progress bar
+counts an episode only after its commit. A SIGKILL at any point leaves a dataset that loads and
+holds exactly the counted episodes once reopened (any later run, ``python -m datasets_gen repair``
+or :func:`open_dataset` rolls back an episode that was being written; a kill outside that short
+write leaves a dataset LeRobot loads as it is); ``--resume`` completes it with no duplicate or partial
+episode. SIGINT finishes the current episode, commits it and stops. One process at a time writes a
+root (an ``fcntl`` lock beside it).
+
+Scale-out: the episodes are the ordered list of (location, grasp) pairs, each seeded from
+``(seed, location, grasp, attempt)`` alone, so any contiguous slice of that list can be generated
+on its own (``shard``: slice i of N, on any machine; ``workers``: N slices in N local processes)
+and the slices merged in order (:mod:`datasets_gen.merge`) equal a serial run episode for episode.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import signal
@@ -23,9 +31,13 @@ import datasets
 import numpy as np
 from tqdm import tqdm
 
+from datasets_gen import store
+from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import GraspSchedule, PandaGraspConfig
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
+
+logger = logging.getLogger(__name__)
 
 GENERATION_FILE = "meta/eam_generation.json"
 STATE_NAMES = ["x", "y", "z", "yaw", "gripper"]
@@ -34,7 +46,7 @@ MAX_ATTEMPTS_PER_EPISODE = 20
 
 
 class GenerationError(RuntimeError):
-    """Generation cannot proceed (bad parameters, mismatched resume, unreliable expert)."""
+    """Generation cannot proceed (bad parameters, mismatched resume, unreliable expert, busy or unwritable root)."""
 
 
 @dataclass
@@ -43,16 +55,19 @@ class GenerationConfig:
 
     ``num_locations`` object placements, each grasped ``grasps_per_location`` times at different
     random grasp points (thesis 5.1): episodes = num_locations * grasps_per_location.
+    The ``cli`` metadata makes these fields the flags of ``python -m datasets_gen``.
     """
 
-    repo_id: str
+    repo_id: str = field(metadata=cli("dataset id 'user/name'"))
     root: str
-    num_locations: int = 75
-    grasps_per_location: int = 1
-    seed: int = 0
-    video: bool = False
+    num_locations: int = field(default=75, metadata=cli("object placements"))
+    grasps_per_location: int = field(default=1, metadata=cli("expert grasps (random grasp points) per placement"))
+    seed: int = field(default=0, metadata=cli("base seed; every location, grasp and attempt derives its own from it"))
+    video: bool = field(default=False, metadata=cli("store images as AV1 video instead of PNG frames"))
     env: PandaGraspConfig = field(default_factory=PandaGraspConfig)
-    checkpoint_every: int = 5
+    checkpoint_every: int = field(
+        default=5, metadata=cli("ignored, kept for old command lines: every episode is committed as it is recorded")
+    )
 
     def __post_init__(self) -> None:
         if self.num_locations < 1:
@@ -68,12 +83,42 @@ class GenerationConfig:
     def num_episodes(self) -> int:
         return self.num_locations * self.grasps_per_location
 
+    def episode_keys(self) -> list[tuple[int, int]]:
+        """(location, grasp) of every episode, in dataset order."""
+        return [(loc, g) for loc in range(self.num_locations) for g in range(self.grasps_per_location)]
+
     def identity(self) -> dict:
-        """The parameters that must match for ``--resume`` to extend a dataset."""
+        """The parameters that must match for ``--resume`` to extend a dataset (and for a merge)."""
         d = asdict(self)
         for k in ("root", "checkpoint_every", "num_locations"):
             d.pop(k)
         return d
+
+
+@dataclass(frozen=True)
+class Shard:
+    """Part ``index`` of ``count`` (0-based) of a dataset's episode list: a contiguous slice."""
+
+    index: int
+    count: int
+
+    def __post_init__(self) -> None:
+        if self.count < 1 or not 0 <= self.index < self.count:
+            raise GenerationError(f"--shard must be 'i/N' with 0 <= i < N, got {self.index}/{self.count}")
+
+    @classmethod
+    def parse(cls, text: str) -> Shard:
+        try:
+            i, n = (int(v) for v in text.split("/"))
+        except ValueError:
+            raise GenerationError(f"--shard must be 'i/N' (e.g. 0/4), got {text!r}") from None
+        return cls(i, n)
+
+    def episode_range(self, num_episodes: int) -> tuple[int, int]:
+        return self.index * num_episodes // self.count, (self.index + 1) * num_episodes // self.count
+
+    def __str__(self) -> str:
+        return f"{self.index}/{self.count}"
 
 
 def derive_seed(*parts: int) -> int:
@@ -93,52 +138,46 @@ def dataset_features(env_cfg: PandaGraspConfig, video: bool) -> dict:
     return feats
 
 
-def _staging_paths(root: Path) -> tuple[Path, Path]:
-    return root.parent / f".{root.name}.staging", root.parent / f".{root.name}.old"
-
-
-def repair_interrupted_swap(root: Path) -> None:
-    """Finish a publish that was killed between its two renames."""
-    staging, old = _staging_paths(root)
-    if not root.exists() and old.exists():
-        if staging.exists() and (staging / ".complete").exists():
-            os.replace(staging, root)
-        else:
-            os.replace(old, root)
-    if old.exists() and root.exists():
-        shutil.rmtree(old)
-
-
-def _publish(staging: Path, root: Path) -> None:
-    images = staging / "images"
-    if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
-        shutil.rmtree(images)  # the writer's temporary PNG folders, empty once episodes are embedded
-    (staging / ".complete").touch()
-    _, old = _staging_paths(root)
-    if root.exists():
-        os.replace(root, old)
-    os.replace(staging, root)
-    (root / ".complete").unlink(missing_ok=True)
-    if old.exists():
-        shutil.rmtree(old)
-
-
+# ---------------------------------------------------------------------------------------------
+# the generation record and the card
+# ---------------------------------------------------------------------------------------------
 def read_generation_record(root: Path) -> dict | None:
-    path = root / GENERATION_FILE
+    path = Path(root) / GENERATION_FILE
     if not path.exists():
         return None
     return json.loads(path.read_text())
 
 
-def _write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
+def first_episode(record: dict) -> int:
+    """Position of the record's first episode in its config's episode list (0 unless a shard)."""
+    return record.get("first_episode", 0)
+
+
+def config_from_record(record: dict, root: Path) -> GenerationConfig:
+    """The :class:`GenerationConfig` a record was generated with (``num_locations`` from its episode count)."""
+    ident = record["identity"]
+    total = first_episode(record) + record["num_episodes"]
+    return GenerationConfig(
+        repo_id=ident["repo_id"], root=str(root), num_locations=max(1, total // ident["grasps_per_location"]),
+        grasps_per_location=ident["grasps_per_location"], seed=ident["seed"], video=ident["video"],
+        env=PandaGraspConfig.from_dict(ident["env"]),
+    )
+
+
+def write_record(root: Path, record: dict) -> None:
+    store.write_atomic(root / GENERATION_FILE, json.dumps(record, indent=1))
+
+
+def write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
     params = {**cfg.identity(), "num_locations": cfg.num_locations}
+    shard = f" (shard {record['shard']}, episodes from {first_episode(record)})" if "shard" in record else ""
     lines = [
         f"# {cfg.repo_id}",
         "",
         "Scripted-expert grasp demonstrations recorded with `python -m datasets_gen` (lerobot-eam).",
         "LeRobotDataset v3. Every episode is one successful pick (failed attempts are dropped).",
         "",
-        f"- episodes: {record['num_episodes']} ({len(record['episodes'])} recorded, "
+        f"- episodes: {record['num_episodes']}{shard} ({len(record['episodes'])} recorded, "
         f"{record['failed_attempts']} failed expert attempts dropped)",
         f"- features: {', '.join(dataset_features(cfg.env, cfg.video))}",
         "- `grasp_target`: [x, y, z, yaw] of the expert's grasp point (base frame, m, rad); a label, not an observation",
@@ -150,83 +189,221 @@ def _write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
         "```",
         "",
     ]
-    (root / "README.md").write_text("\n".join(lines))
+    store.write_atomic(root / "README.md", "\n".join(lines))
 
 
-def generate(cfg: GenerationConfig, resume: bool = False, progress: bool = True) -> dict:
-    """Generate (or, with ``resume``, complete) the dataset; returns the generation record."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+# ---------------------------------------------------------------------------------------------
+# opening a root: lock, repair, checks
+# ---------------------------------------------------------------------------------------------
+def swap_paths(root: Path) -> tuple[Path, Path, Path]:
+    """Siblings of ``root``: a dataset being created, a merge being built, the dataset a merge replaces."""
+    return (root.parent / f".{root.name}.new", root.parent / f".{root.name}.merging", root.parent / f".{root.name}.old")
 
-    root = Path(cfg.root)
-    repair_interrupted_swap(root)
-    staging, _ = _staging_paths(root)
-    if staging.exists():
-        shutil.rmtree(staging)  # an unfinished batch from a killed run: its episodes were never published
 
+def repair_root(root: Path) -> dict | None:
+    """Bring ``root`` back to its last committed state after a kill; returns its record (None if absent).
+
+    Call with the root's lock held.
+    """
+    new, merging, old = swap_paths(root)
+    if not root.exists() and old.exists():  # a merge was killed between its two renames
+        os.replace(merging if (merging / GENERATION_FILE).exists() else old, root)
+    for stale in (new, merging, old):
+        shutil.rmtree(stale, ignore_errors=True)
     record = read_generation_record(root) if root.exists() else None
+    if record is not None and store.repair(root, len(record["episodes"])):
+        logger.info("%s: rolled back an episode that was being written when the last run stopped", root)
+    return record
+
+
+class LockedRoot:
+    """``with LockedRoot(root):`` holds the root's lock; a busy or unwritable root is a :class:`GenerationError`."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self._lock = store.root_lock(root)
+
+    def __enter__(self) -> Path:
+        try:
+            self._lock.__enter__()
+        except store.RootLockedError as e:
+            raise GenerationError(
+                f"another generator is writing --root {self.root} ({e}, lock {store.lock_path(self.root)}); "
+                "wait for it to finish or choose another --root"
+            ) from None
+        except OSError as e:
+            raise GenerationError(f"cannot write --root {self.root}: {e}") from e
+        return self.root
+
+    def __exit__(self, *exc) -> None:
+        self._lock.__exit__(*exc)
+
+
+def check_record(root: Path, record: dict | None, cfg: GenerationConfig, start: int, stop: int, resume: bool) -> None:
     if root.exists() and not resume:
         raise GenerationError(f"{root} already exists: pass --resume to complete it, or choose another --root/--repo-id")
     if root.exists() and record is None:
         raise GenerationError(f"{root} exists but was not written by datasets_gen ({GENERATION_FILE} missing)")
-    if record is not None and record["identity"] != json.loads(json.dumps(cfg.identity())):
+    if record is None:
+        return
+    if record["identity"] != json.loads(json.dumps(cfg.identity())):
         raise GenerationError(
             f"--resume with different parameters than {root} was generated with: "
             f"recorded {record['identity']}, requested {cfg.identity()}"
         )
+    if first_episode(record) != start:
+        held = f"shard {record['shard']}" if "shard" in record else "a whole dataset"
+        raise GenerationError(
+            f"--root {root} holds {held} starting at episode {first_episode(record)}, but this run would start "
+            f"at episode {start}: resume it with the --shard and --num-locations it was generated with"
+        )
+    have = len(record["episodes"])
+    if have > stop - start:
+        per = cfg.grasps_per_location
+        raise GenerationError(
+            f"--resume asks for {stop - start} episodes ({cfg.num_locations} locations x {per}) but {root} already "
+            f"holds {have} ({have // per} locations): pass --num-locations {(start + have) // per} or more to extend "
+            "it, or choose another --root for a smaller dataset"
+        )
+
+
+def open_dataset(root: str | Path):
+    """The dataset at ``root`` as a ``LeRobotDataset``, after rolling back an episode a kill left half-written."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root)
+    with LockedRoot(root):
+        record = repair_root(root)
     if record is None:
-        record = {"identity": cfg.identity(), "episodes": [], "failed_attempts": 0}
-    record["num_episodes"] = cfg.num_episodes
-    done = len(record["episodes"])
-    todo = [
-        (loc, g)
-        for loc in range(cfg.num_locations)
-        for g in range(cfg.grasps_per_location)
-    ][done:]
+        raise GenerationError(f"{root} holds no dataset written by datasets_gen ({GENERATION_FILE} missing)")
+    return LeRobotDataset(record["identity"]["repo_id"], root=root)
+
+
+# ---------------------------------------------------------------------------------------------
+# serial generation of one slice of the episode list
+# ---------------------------------------------------------------------------------------------
+def generate(
+    cfg: GenerationConfig,
+    resume: bool = False,
+    progress: bool = True,
+    workers: int = 1,
+    shard: Shard | None = None,
+) -> dict:
+    """Generate (or, with ``resume``, complete) the dataset at ``cfg.root``; returns the generation record.
+
+    ``shard``: generate only that slice of the episode list (a dataset to merge with the others
+    through :func:`datasets_gen.merge.merge`). ``workers`` > 1: generate in that many processes
+    and merge the slices into ``cfg.root``.
+    """
+    if workers < 1:
+        raise GenerationError(f"--workers must be >= 1, got {workers}")
+    if workers > 1 and shard is not None:
+        raise GenerationError("--workers and --shard do not combine: run one --shard per process or machine")
+    if workers > 1:
+        from datasets_gen.parallel import generate_parallel
+
+        return generate_parallel(cfg, workers, resume=resume, progress=progress)
+    start, stop = shard.episode_range(cfg.num_episodes) if shard else (0, cfg.num_episodes)
+    if start == stop:
+        raise GenerationError(f"--shard {shard} of {cfg.num_episodes} episodes is empty: use fewer shards")
+    root = Path(cfg.root)
+    with LockedRoot(root):
+        try:
+            return generate_slice(cfg, start, stop, resume=resume, progress=progress, shard=shard)
+        except OSError as e:
+            raise GenerationError(f"cannot write --root {root}: {e}") from e
+
+
+def generate_slice(
+    cfg: GenerationConfig, start: int, stop: int, resume: bool, progress: bool, shard: Shard | str | None = None
+) -> dict:
+    """Episodes ``start:stop`` of ``cfg.episode_keys()`` into ``cfg.root``; the caller holds the root's lock."""
+    root = Path(cfg.root)
+    record = repair_root(root)
+    check_record(root, record, cfg, start, stop, resume)
+    if record is None:
+        record = {"identity": cfg.identity(), "num_episodes": stop - start, "first_episode": start,
+                  "episodes": [], "failed_attempts": 0}
+        if shard is not None:
+            record["shard"] = str(shard)
+        _create_empty(root, cfg, record)
+    record["num_episodes"] = stop - start
+    write_card(root, cfg, record)
+    todo = cfg.episode_keys()[start + len(record["episodes"]) : stop]
+    if not todo:
+        return record
 
     env = PandaGraspEnv(PandaGraspConfig.from_dict({**cfg.env.to_dict(), "terminate_on_success": False}))
-    features = dataset_features(cfg.env, cfg.video)
-    bar = tqdm(total=cfg.num_episodes, initial=done, desc=f"demos -> {cfg.repo_id}", unit="ep", disable=not progress)
-
+    bar = tqdm(total=stop - start, initial=len(record["episodes"]), desc=f"demos -> {cfg.repo_id}", unit="ep",
+               disable=not progress)
     with _DeferredSigint() as sigint:
         try:
-            while todo and not sigint.requested:
-                batch, todo = todo[: cfg.checkpoint_every], todo[cfg.checkpoint_every :]
-                if root.exists():
-                    shutil.copytree(root, staging)
-                    ds = LeRobotDataset.resume(cfg.repo_id, root=staging)
-                else:
-                    ds = LeRobotDataset.create(
-                        cfg.repo_id, fps=cfg.env.fps, features=features, root=staging, use_videos=cfg.video,
-                        robot_type="panda",
-                    )
-                published = len(record["episodes"])
-                try:
-                    for loc, g in batch:
-                        record["episodes"].append(_record_episode(env, ds, cfg, loc, g, record))
-                        bar.update(1)
-                        bar.set_postfix(failed=record["failed_attempts"])
-                        if sigint.requested:
-                            break
-                    ds.finalize()
-                except BaseException:
-                    # Never publish a batch that died half-way; the published dataset stays as it was.
-                    del record["episodes"][published:]
-                    ds.finalize()
-                    shutil.rmtree(staging, ignore_errors=True)
-                    raise
-                (staging / GENERATION_FILE).write_text(json.dumps(record, indent=1))
-                _write_card(staging, cfg, record)
-                _publish(staging, root)
+            for loc, g in todo:
+                frames, episode = _run_expert(env, cfg, loc, g, record)
+                _append_episode(root, cfg, record, frames, episode)
+                bar.update(1)
+                bar.set_postfix(failed=record["failed_attempts"])
+                if sigint.requested:
+                    break
         finally:
             bar.close()
             env.close()
-    if sigint.requested:
-        raise KeyboardInterrupt(f"interrupted: {len(record['episodes'])}/{cfg.num_episodes} episodes published at {root}")
+    if sigint.requested and len(record["episodes"]) < stop - start:
+        raise KeyboardInterrupt(
+            f"interrupted: {len(record['episodes'])}/{stop - start} episodes committed at {root} (--resume completes it)"
+        )
     return record
 
 
-def _record_episode(env: PandaGraspEnv, ds, cfg: GenerationConfig, loc: int, grasp_idx: int, record: dict) -> dict:
-    """Record one successful expert episode for (location, grasp); failed attempts are dropped."""
+def _create_empty(root: Path, cfg: GenerationConfig, record: dict) -> None:
+    """An empty dataset with its record, published at ``root`` in one rename (a kill leaves no half-made root)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    new, _, _ = swap_paths(root)
+    ds = LeRobotDataset.create(
+        cfg.repo_id, fps=cfg.env.fps, features=dataset_features(cfg.env, cfg.video), root=new,
+        use_videos=cfg.video, robot_type="panda",
+    )
+    ds.finalize()
+    write_record(new, record)
+    os.replace(new, root)
+
+
+def _append_episode(root: Path, cfg: GenerationConfig, record: dict, frames: list[dict], episode: dict) -> None:
+    """One writer session for one episode, committed by the record (see :mod:`datasets_gen.store`)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    committed = len(record["episodes"])
+    store.begin_episode(root, committed)
+    try:
+        # The writer never decodes video; naming the backend skips LeRobot's torchcodec probe (0.4 s and
+        # ~80 lines of load errors per call here).
+        ds = LeRobotDataset.resume(cfg.repo_id, root=root, video_backend="pyav")
+        try:
+            for frame in frames:
+                ds.add_frame(frame)
+            # One "Map" bar per saved episode would drown our own; LeRobot's loaders re-enable
+            # them on exit, so switch them off right here.
+            datasets.disable_progress_bars()
+            ds.save_episode()
+        finally:
+            ds.finalize()
+        images = root / "images"
+        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+            shutil.rmtree(images)  # the writer's temporary PNG folders, empty once the episode is embedded
+        record["episodes"].append(episode)
+        write_card(root, cfg, record)
+        write_record(root, record)  # the commit
+    except BaseException:
+        if len(record["episodes"]) > committed:
+            record["episodes"].pop()
+        store.repair(root, committed)
+        raise
+    store.end_episode(root)
+
+
+def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: int, record: dict) -> tuple[list[dict], dict]:
+    """Frames and record entry of one successful expert episode for (location, grasp); failed attempts are dropped."""
     location_seed = derive_seed(cfg.seed, loc)
     task = env.task
     for attempt in range(MAX_ATTEMPTS_PER_EPISODE):
@@ -247,13 +424,7 @@ def _record_episode(env: PandaGraspEnv, ds, cfg: GenerationConfig, loc: int, gra
         # The env seed depends on the location only: every grasp of a location sees the same scene.
         success, reached, grasp, _ = run_expert_episode(env, expert, seed=location_seed, record=keep)
         if success:
-            for frame in frames:
-                ds.add_frame(frame)
-            # One "Map" bar per saved episode would drown our own; LeRobot's loaders re-enable
-            # them on exit, so switch them off right here.
-            datasets.disable_progress_bars()
-            ds.save_episode()
-            return {
+            return frames, {
                 "location": loc,
                 "grasp": grasp_idx,
                 "attempt": attempt,
@@ -275,8 +446,9 @@ def _schedule_for(env_cfg: PandaGraspConfig) -> GraspSchedule:
 class _DeferredSigint:
     """Turns SIGINT into a flag so an episode is never cut in half while it is being written."""
 
-    def __init__(self) -> None:
+    def __init__(self, message: str = "finishing the current episode (Ctrl-C again to abort)") -> None:
         self.requested = False
+        self._message = message
 
     def __enter__(self):
         self._previous = signal.getsignal(signal.SIGINT)
@@ -288,8 +460,30 @@ class _DeferredSigint:
         if self.requested:  # a second Ctrl-C: give up immediately
             raise KeyboardInterrupt
         self.requested = True
-        print("\n[datasets_gen] interrupt: finishing the current episode and publishing (Ctrl-C again to abort)")
+        logger.warning("interrupt: %s", self._message)
 
     def __exit__(self, *exc) -> None:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, self._previous)
+
+
+__all__ = [
+    "GENERATION_FILE",
+    "GenerationConfig",
+    "GenerationError",
+    "LockedRoot",
+    "Shard",
+    "check_record",
+    "config_from_record",
+    "dataset_features",
+    "derive_seed",
+    "first_episode",
+    "generate",
+    "generate_slice",
+    "open_dataset",
+    "read_generation_record",
+    "repair_root",
+    "swap_paths",
+    "write_card",
+    "write_record",
+]

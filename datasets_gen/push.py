@@ -5,7 +5,8 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from datasets_gen.generate import GenerationError
+from datasets_gen.generate import GenerationError, LockedRoot, repair_root
+from datasets_gen.store import PENDING_DIR
 
 
 def push(root: str, hub_dir: str, repo_id: str, to_hub: bool = False, overwrite: bool = False) -> Path:
@@ -18,6 +19,8 @@ def push(root: str, hub_dir: str, repo_id: str, to_hub: bool = False, overwrite:
     src = Path(root)
     if not (src / "meta" / "info.json").exists():
         raise GenerationError(f"{src} is not a LeRobotDataset (meta/info.json missing)")
+    with LockedRoot(src):
+        repair_root(src)  # never publish an episode a killed generator left half-written
     dst = Path(hub_dir) / repo_id
     if dst.resolve() != src.resolve():
         if dst.exists():
@@ -27,7 +30,7 @@ def push(root: str, hub_dir: str, repo_id: str, to_hub: bool = False, overwrite:
         dst.parent.mkdir(parents=True, exist_ok=True)
         tmp = dst.parent / f".{dst.name}.pushing"
         shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(".complete"))
+        shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(PENDING_DIR, PENDING_DIR + ".tmp"))
         tmp.replace(dst)
     ds = LeRobotDataset(repo_id, root=dst)
     print(f"[datasets_gen] {repo_id}: {ds.num_episodes} episodes, {ds.num_frames} frames at {dst}")

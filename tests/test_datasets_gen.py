@@ -1,7 +1,8 @@
-"""Demonstrations as LeRobotDataset v3: round trip, labels, reproducibility, crash safety, CLI errors."""
+"""Demonstrations as LeRobotDataset v3: round trip, labels, reproducibility, crash safety, locking, CLI."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -43,7 +44,7 @@ def _episode_arrays(ds):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     root = tmp_path_factory.mktemp("ref") / "ds"
-    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=3, grasps_per_location=2, seed=5, env=ENV, checkpoint_every=2)
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=3, grasps_per_location=2, seed=5, env=ENV)
     generate(cfg, progress=False)
     return root
 
@@ -100,59 +101,150 @@ def _cli(root, n, extra=()):
     return [
         sys.executable, "-m", "datasets_gen", "--repo-id", REPO, "--root", str(root), "--num-locations", str(n),
         "--grasps-per-location", "2", "--seed", "5", "--object", "rect", "--rotation", "random", "--distractors", "2",
-        "--checkpoint-every", "2", "--no-progress", *extra,
+        *extra,
     ]
+
+
+def _counted(root) -> int:
+    """Episodes the generation record counts (the progress bar counts an episode after this commit)."""
+    try:
+        return len(json.loads((Path(root) / GENERATION_FILE).read_text())["episodes"])
+    except (json.JSONDecodeError, FileNotFoundError):
+        return 0
 
 
 def _wait_for_episodes(root, at_least, proc, timeout_s=240):
     deadline = time.time() + timeout_s
     while time.time() < deadline:
-        path = Path(root) / GENERATION_FILE
-        if path.exists():
-            try:
-                if len(json.loads(path.read_text())["episodes"]) >= at_least:
-                    return
-            except (json.JSONDecodeError, FileNotFoundError):
-                pass
+        if _counted(root) >= at_least:
+            return
         assert proc.poll() is None, proc.communicate()
-        time.sleep(0.05)
+        time.sleep(0.02)
     raise TimeoutError
 
 
-def test_sigint_and_sigkill_leave_loadable_datasets_and_resume_completes_them(reference, tmp_path):
+ENV_VARS = {**os.environ, "PYTHONUNBUFFERED": "1"}
+# Runs the generator CLI with a SIGKILL at one point of the episode write: "write" right after
+# LeRobot's save_episode (before finalize() writes the parquet footers), "commit" right after the
+# generation record counted the episode (before the rollback snapshot is dropped).
+KILL_AT = """
+import os, signal, sys
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from datasets_gen import store
+die = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)
+if sys.argv[1] == "write":
+    LeRobotDataset.finalize = die
+else:
+    store.end_episode = die
+from datasets_gen.__main__ import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def _bar_count(stderr: bytes) -> int:
+    """The last count the progress bar showed ('k/6')."""
+    counts = re.findall(rb"(\d+)/6 \[", stderr)
+    return int(counts[-1]) if counts else 0
+
+
+def test_sigint_and_sigkill_keep_exactly_the_counted_episodes_and_resume_completes_them(reference, tmp_path):
+    from datasets_gen.generate import open_dataset
+
     root = tmp_path / "crash"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    # SIGINT: finishes the episode in flight and publishes everything recorded so far.
-    proc = subprocess.Popen(_cli(root, 3), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _wait_for_episodes(root, 2, proc)
+    # SIGINT: finishes the episode in flight, commits it and stops.
+    proc = subprocess.Popen(_cli(root, 3, ["--no-progress"]), env=ENV_VARS, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_episodes(root, 1, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()[-2000:]
-    n_int = _load(root).num_episodes
-    assert 2 <= n_int < 6
-    assert len(json.loads((root / GENERATION_FILE).read_text())["episodes"]) == n_int
+    n = _counted(root)
+    assert 1 <= n < 6 and _load(root).num_episodes == n
 
-    # SIGKILL in the middle of a later batch: the last published dataset survives intact.
-    proc = subprocess.Popen(_cli(root, 3, ["--resume"]), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _wait_for_episodes(root, n_int + 1, proc)
-    time.sleep(0.8)  # well into the next episode
+    # SIGKILL inside LeRobot's writer, after save_episode: the episode was never counted, and
+    # reopening rolls it back (LeRobot's footer-less parquet files are removed).
+    for point, gained in (("write", 0), ("commit", 1)):
+        killed = subprocess.run([sys.executable, "-c", KILL_AT, point, *_cli(root, 3, ["--resume", "--no-progress"])[3:]],
+                                env=ENV_VARS, capture_output=True, timeout=240)
+        assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()[-2000:]
+        assert _counted(root) == n + gained
+        n += gained
+        ds = open_dataset(root)
+        assert ds.num_episodes == n and len(ds) == int(np.asarray(ds.hf_dataset["index"]).size)
+
+    # SIGKILL at an arbitrary moment (here: during the next episode) with the progress bar on.
+    proc = subprocess.Popen(_cli(root, 3, ["--resume"]), env=ENV_VARS, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_episodes(root, n + 1, proc)
+    time.sleep(0.5)
     proc.kill()
-    proc.wait()
-    n_kill = _load(root).num_episodes
-    assert n_kill >= n_int + 1
+    _, err = proc.communicate()
+    counted = _counted(root)
+    assert _bar_count(err) <= counted  # every episode the bar showed is committed
+    assert open_dataset(root).num_episodes == counted > n
 
     # --resume completes to the requested count, no duplicates, same data as an uninterrupted run.
-    done = subprocess.run(_cli(root, 3, ["--resume"]), env=env, capture_output=True, timeout=240)
+    done = subprocess.run(_cli(root, 3, ["--resume", "--no-progress"]), env=ENV_VARS, capture_output=True, timeout=240)
     assert done.returncode == 0, done.stderr.decode()[-2000:]
     ds = _load(root)
     assert ds.num_episodes == 6
     record = json.loads((root / GENERATION_FILE).read_text())
     keys = [(e["location"], e["grasp"]) for e in record["episodes"]]
     assert len(set(keys)) == len(keys) == 6
+    assert record["episodes"] == json.loads((Path(reference) / GENERATION_FILE).read_text())["episodes"]
     for (act_a, img_a), (act_b, img_b) in zip(_episode_arrays(_load(reference)), _episode_arrays(ds), strict=True):
         np.testing.assert_array_equal(act_a, act_b)
         np.testing.assert_array_equal(img_a, img_b)
-    assert not any(p.name.startswith(".") for p in root.parent.iterdir() if p.name != root.name), "staging left behind"
+    leftovers = [p.name for p in root.parent.iterdir() if p.name != root.name] + [p.name for p in root.glob(".*")]
+    assert not leftovers, f"staging, lock or snapshot left behind: {leftovers}"
+
+
+def test_a_second_generator_on_the_same_root_is_refused(reference, capsys):
+    from datasets_gen.store import root_lock
+
+    with root_lock(Path(reference)):
+        code = cli_main(["--repo-id", REPO, "--root", str(reference), "--num-locations", "3", "--grasps-per-location", "2",
+                         "--seed", "5", "--object", "rect", "--rotation", "random", "--distractors", "2", "--resume"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "another generator is writing --root" in err and str(reference) in err and f"pid {os.getpid()}" in err
+
+
+def test_resume_with_fewer_locations_than_recorded_is_refused(reference, capsys):
+    code = cli_main(_cli(reference, 2, ["--resume", "--no-progress"])[3:])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "already holds 6" in err and "--num-locations 3 or more" in err
+
+
+def test_filesystem_errors_name_the_root(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    root = blocker / "ds"
+    code = cli_main(["--repo-id", REPO, "--root", str(root), "--num-locations", "1", "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: cannot write --root {root}: ") and str(blocker) in err
+
+
+def test_cli_flags_and_defaults_come_from_the_dataclasses():
+    from dataclasses import fields
+
+    from datasets_gen.__main__ import ENV_FLAGS, GENERATION_FLAGS, RunOptions, _generate_parser
+
+    parser = _generate_parser()
+    flags = {a.dest: a for a in parser._actions if a.dest != "help"}
+    # The flags of the generator before the dataclass-built parser, plus --workers and --shard.
+    assert {a.option_strings[0] for a in flags.values()} == {
+        "--repo-id", "--hub-dir", "--root", "--num-locations", "--grasps-per-location", "--object", "--rotation",
+        "--region", "--distractors", "--image-size", "--fps", "--seed", "--video", "--wrist-camera", "--resume",
+        "--checkpoint-every", "--no-progress", "--workers", "--shard",
+    }
+    for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
+        for f in fields(cls):
+            if (names is None or f.name in names) and f.name != "repo_id":
+                assert flags[f.name].default == f.default, f.name
+    assert flags["object"].default == PandaGraspConfig().object == "cube"
+    assert flags["object"].choices == ("cube", "rect")
+    assert flags["repo_id"].required
 
 
 def test_existing_dataset_without_resume_is_refused_and_untouched(reference, capsys):

@@ -1,0 +1,136 @@
+"""``--workers N``: the remaining episodes split into N contiguous slices, one process each, then merged.
+
+Each worker is a serial generator (:func:`datasets_gen.generate.generate_slice`) writing its slice
+into ``<root>.parts/episodes-<start>-<stop>``, with the same per-episode crash safety as a serial
+run; a killed run leaves those parts, and ``--resume`` with the same ``--workers`` completes them.
+The parts (and an existing partial dataset at ``root``) are merged in episode order by
+:func:`datasets_gen.merge.merge_locked` (LeRobot's ``aggregate_datasets``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import ctypes
+import dataclasses
+import json
+import multiprocessing
+import shutil
+import signal
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from datasets_gen.generate import (
+    GENERATION_FILE,
+    GenerationConfig,
+    GenerationError,
+    LockedRoot,
+    _DeferredSigint,
+    check_record,
+    generate_slice,
+    repair_root,
+    write_card,
+)
+from datasets_gen.merge import merge_locked
+
+_POLL_S = 0.5
+
+
+def parts_dir(root: Path) -> Path:
+    return root.with_name(root.name + ".parts")
+
+
+def split_range(start: int, stop: int, n: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` cut into at most ``n`` contiguous non-empty slices of near-equal length."""
+    bounds = [start + i * (stop - start) // n for i in range(n + 1)]
+    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
+def generate_parallel(cfg: GenerationConfig, workers: int, resume: bool, progress: bool) -> dict:
+    """Generate ``cfg`` (or complete it, with ``resume``) in ``workers`` processes; returns the merged record."""
+    root = Path(cfg.root)
+    with LockedRoot(root):
+        try:
+            return _generate_parallel_locked(cfg, root, workers, resume, progress)
+        except OSError as e:
+            raise GenerationError(f"cannot write --root {root}: {e}") from e
+
+
+def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, resume: bool, progress: bool) -> dict:
+    record = repair_root(root)
+    parts = parts_dir(root)
+    if parts.exists() and not resume:
+        raise GenerationError(
+            f"{parts} holds the parts of an interrupted --workers run for --root {root}: pass --resume to "
+            f"complete them, or delete {parts}"
+        )
+    check_record(root, record, cfg, 0, cfg.num_episodes, resume)
+    done = len(record["episodes"]) if record else 0
+    ranges = split_range(done, cfg.num_episodes, workers)
+    if not ranges:
+        write_card(root, cfg, record)
+        return record
+    part_roots = [parts / f"episodes-{a:06d}-{b:06d}" for a, b in ranges]
+    if parts.exists():
+        stray = sorted({p.name for p in parts.iterdir() if not p.name.startswith(".")} - {p.name for p in part_roots})
+        if stray:
+            raise GenerationError(
+                f"{parts} holds parts {stray} of an interrupted run with another --workers or --num-locations: "
+                f"rerun with those, or delete {parts}"
+            )
+    parts.mkdir(parents=True, exist_ok=True)
+
+    bar = tqdm(total=cfg.num_episodes, initial=done, desc=f"demos -> {cfg.repo_id} ({len(ranges)} workers)",
+               unit="ep", disable=not progress)
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=len(ranges), mp_context=multiprocessing.get_context("spawn"), initializer=_die_with_parent
+    )
+    with _DeferredSigint("the workers finish their current episode; --resume completes the run"), pool:
+        futures = [
+            pool.submit(_work, dataclasses.replace(cfg, root=str(p)), a, b, f"{i}/{len(ranges)}")
+            for i, (p, (a, b)) in enumerate(zip(part_roots, ranges, strict=True))
+        ]
+        pending = set(futures)
+        while pending:
+            _, pending = concurrent.futures.wait(pending, timeout=_POLL_S)
+            bar.n = done + sum(_committed(p) for p in part_roots)
+            bar.refresh()
+        bar.close()
+        statuses = [f.result() for f in futures]  # a worker's GenerationError surfaces here
+    if "interrupted" in statuses:
+        raise KeyboardInterrupt(
+            f"interrupted: {bar.n}/{cfg.num_episodes} episodes committed in {parts}; rerun with --resume and "
+            f"--workers {workers} to complete and merge them"
+        )
+    merged = merge_locked(([root] if record is not None else []) + part_roots, root)
+    shutil.rmtree(parts)
+    return merged
+
+
+def _committed(part: Path) -> int:
+    try:
+        return len(json.loads((part / GENERATION_FILE).read_text())["episodes"])
+    except (FileNotFoundError, json.JSONDecodeError):
+        return 0
+
+
+def _work(cfg: GenerationConfig, start: int, stop: int, label: str) -> str:
+    """One worker: episodes ``start:stop`` into its part, resumed if a killed run left it."""
+    try:
+        with LockedRoot(Path(cfg.root)):
+            generate_slice(cfg, start, stop, resume=True, progress=False, shard=label)
+    except KeyboardInterrupt:
+        return "interrupted"
+    return "done"
+
+
+def _die_with_parent() -> None:
+    """Workers end with the parent (Linux): an orphan would keep generating into a part nobody merges."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+__all__ = ["generate_parallel", "parts_dir", "split_range"]
