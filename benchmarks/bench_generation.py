@@ -12,6 +12,7 @@ table gives the median wall time per count and the throughput relative to one wo
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import platform
 import shutil
@@ -47,6 +48,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to compare (first = baseline)")
     ap.add_argument("--rounds", type=int, default=1, help="alternating rounds (medians reported)")
     args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    logging.getLogger("datasets_gen.parallel").setLevel(logging.INFO)  # start-up / episodes / merge split
 
     times: dict[int, list[float]] = {w: [] for w in args.workers}
     for _ in range(args.rounds):

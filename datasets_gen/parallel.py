@@ -14,10 +14,12 @@ import contextlib
 import ctypes
 import dataclasses
 import json
+import logging
 import multiprocessing
 import shutil
 import signal
 import sys
+import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -35,6 +37,7 @@ from datasets_gen.generate import (
 )
 from datasets_gen.merge import merge_locked
 
+logger = logging.getLogger(__name__)
 _POLL_S = 0.5
 
 
@@ -82,6 +85,7 @@ def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, r
             )
     parts.mkdir(parents=True, exist_ok=True)
 
+    t0 = time.perf_counter()
     bar = tqdm(total=cfg.num_episodes, initial=done, desc=f"demos -> {cfg.repo_id} ({len(ranges)} workers)",
                unit="ep", disable=not progress)
     pool = concurrent.futures.ProcessPoolExecutor(
@@ -92,11 +96,13 @@ def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, r
             pool.submit(_work, dataclasses.replace(cfg, root=str(p)), a, b, f"{i}/{len(ranges)}")
             for i, (p, (a, b)) in enumerate(zip(part_roots, ranges, strict=True))
         ]
-        pending = set(futures)
+        pending, t_first = set(futures), None
         while pending:
             _, pending = concurrent.futures.wait(pending, timeout=_POLL_S)
             bar.n = done + sum(_committed(p) for p in part_roots)
             bar.refresh()
+            if t_first is None and bar.n > done:
+                t_first = time.perf_counter()
         bar.close()
         statuses = [f.result() for f in futures]  # a worker's GenerationError surfaces here
     if "interrupted" in statuses:
@@ -104,8 +110,13 @@ def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, r
             f"interrupted: {bar.n}/{cfg.num_episodes} episodes committed in {parts}; rerun with --resume and "
             f"--workers {workers} to complete and merge them"
         )
+    t_workers = time.perf_counter()
     merged = merge_locked(([root] if record is not None else []) + part_roots, root)
     shutil.rmtree(parts)
+    logger.info(
+        "%d workers: first episode committed after %.1f s, all %d after %.1f s, merged in %.1f s",
+        len(ranges), (t_first or t_workers) - t0, cfg.num_episodes - done, t_workers - t0, time.perf_counter() - t_workers,
+    )
     return merged
 
 
