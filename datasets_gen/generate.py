@@ -217,10 +217,15 @@ def repair_root(root: Path) -> dict | None:
 
 
 class LockedRoot:
-    """``with LockedRoot(root):`` holds the root's lock; a busy or unwritable root is a :class:`GenerationError`."""
+    """``with LockedRoot(root):`` holds the root's lock.
 
-    def __init__(self, root: Path) -> None:
+    A busy root, and any filesystem error inside the block, become a :class:`GenerationError`
+    naming ``--root`` (the paths inside it, or beside it, mean little to the user).
+    """
+
+    def __init__(self, root: Path, name_errors: bool = True) -> None:
         self.root = root
+        self._name_errors = name_errors
         self._lock = store.root_lock(root)
 
     def __enter__(self) -> Path:
@@ -235,8 +240,10 @@ class LockedRoot:
             raise GenerationError(f"cannot write --root {self.root}: {e}") from e
         return self.root
 
-    def __exit__(self, *exc) -> None:
-        self._lock.__exit__(*exc)
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._lock.__exit__(exc_type, exc, tb)
+        if self._name_errors and isinstance(exc, OSError):
+            raise GenerationError(f"cannot write --root {self.root}: {exc}") from exc
 
 
 def check_record(root: Path, record: dict | None, cfg: GenerationConfig, start: int, stop: int, resume: bool) -> None:
@@ -308,10 +315,7 @@ def generate(
         raise GenerationError(f"--shard {shard} of {cfg.num_episodes} episodes is empty: use fewer shards")
     root = Path(cfg.root)
     with LockedRoot(root):
-        try:
-            return generate_slice(cfg, start, stop, resume=resume, progress=progress, shard=shard)
-        except OSError as e:
-            raise GenerationError(f"cannot write --root {root}: {e}") from e
+        return generate_slice(cfg, start, stop, resume=resume, progress=progress, shard=shard)
 
 
 def generate_slice(
@@ -388,6 +392,7 @@ def _append_episode(root: Path, cfg: GenerationConfig, record: dict, frames: lis
             ds.save_episode()
         finally:
             ds.finalize()
+        store.compact_episode_metadata(root)
         images = root / "images"
         if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
             shutil.rmtree(images)  # the writer's temporary PNG folders, empty once the episode is embedded

@@ -40,14 +40,13 @@ def merge(roots: list[str | Path], out: str | Path) -> dict:
     if not roots:
         raise GenerationError("merge needs at least one --roots dataset")
     with contextlib.ExitStack() as stack:
-        for path in dict.fromkeys([out, *roots]):  # lock each once, the output first
-            stack.enter_context(LockedRoot(path))
+        stack.enter_context(LockedRoot(out))  # outermost: a filesystem error names the output
+        for path in dict.fromkeys(roots):
+            if path != out:
+                stack.enter_context(LockedRoot(path, name_errors=False))
         for path in roots:
             repair_root(path)
-        try:
-            return merge_locked(roots, out)
-        except OSError as e:
-            raise GenerationError(f"cannot write --root {out}: {e}") from e
+        return merge_locked(roots, out)
 
 
 def _check_parts(roots: list[Path], records: list[dict | None]) -> list[int]:

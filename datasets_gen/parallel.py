@@ -55,10 +55,7 @@ def generate_parallel(cfg: GenerationConfig, workers: int, resume: bool, progres
     """Generate ``cfg`` (or complete it, with ``resume``) in ``workers`` processes; returns the merged record."""
     root = Path(cfg.root)
     with LockedRoot(root):
-        try:
-            return _generate_parallel_locked(cfg, root, workers, resume, progress)
-        except OSError as e:
-            raise GenerationError(f"cannot write --root {root}: {e}") from e
+        return _generate_parallel_locked(cfg, root, workers, resume, progress)
 
 
 def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, resume: bool, progress: bool) -> dict:

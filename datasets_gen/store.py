@@ -8,7 +8,8 @@ writer session (``LeRobotDataset.resume`` -> ``save_episode`` -> ``finalize``; a
 always starts new data, metadata and video files and never rewrites old ones), bracketed by:
 
 1. :func:`begin_episode`: a snapshot of the small files a session rewrites (``meta/info.json``,
-   ``meta/stats.json``, ``meta/tasks.parquet``, the card ``README.md``) and the list of every path in the dataset, in
+   ``meta/stats.json``, ``meta/tasks.parquet``, the card ``README.md``, the episode-metadata
+   parquet, kept to one file by :func:`compact_episode_metadata`) and the list of every path in the dataset, in
    ``<root>/.eam_pending`` (made complete, then renamed into place);
 2. the writer session;
 3. the commit: the generation record (``meta/eam_generation.json``, replaced atomically) counts
@@ -32,6 +33,7 @@ from pathlib import Path
 
 PENDING_DIR = ".eam_pending"
 _SNAPSHOT_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", "README.md")
+_EPISODES_META = "meta/episodes"
 
 
 class RootLockedError(RuntimeError):
@@ -92,14 +94,49 @@ def _entries(root: Path) -> list[str]:
     )
 
 
+def _snapshot_files(root: Path) -> list[str]:
+    episodes = sorted(str(p.relative_to(root)) for p in (root / _EPISODES_META).glob("*/*.parquet"))
+    return [rel for rel in _SNAPSHOT_FILES if (root / rel).exists()] + episodes
+
+
+def compact_episode_metadata(root: Path) -> None:
+    """Gather the rows of every ``meta/episodes`` file into ``chunk-000/file-000.parquet``.
+
+    A resumed LeRobot writer starts a new episode-metadata file, so one session per episode
+    would leave one file per episode, and opening the metadata (what every session does first)
+    reads them all: O(episodes) per episode. The rows are small (indices and per-episode stats),
+    so rewriting them into one file keeps every session's start-up constant. Only the
+    ``meta/episodes/*`` location columns change; the data and video files are untouched.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    files = sorted((root / _EPISODES_META).glob("*/*.parquet"))
+    if len(files) < 2:
+        return
+    tables = [pq.read_table(f) for f in files]
+    names = tables[0].column_names
+    table = pa.concat_tables([t.select(names) for t in tables])
+    for col in ("meta/episodes/chunk_index", "meta/episodes/file_index"):
+        i = names.index(col)
+        table = table.set_column(i, col, pa.array([0] * table.num_rows, type=table.schema.field(col).type))
+    target = root / _EPISODES_META / "chunk-000" / "file-000.parquet"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(".file-000.parquet.tmp")
+    pq.write_table(table, tmp, compression="snappy")
+    os.replace(tmp, target)
+    for f in files:
+        if f != target:
+            f.unlink()
+
+
 def begin_episode(root: Path, committed: int) -> None:
     """Snapshot ``root`` before a writer session that will add episode number ``committed``."""
     tmp = root / (PENDING_DIR + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    for rel in _SNAPSHOT_FILES:
-        if (root / rel).exists():
-            shutil.copy2(root / rel, tmp / rel.replace("/", "__"))
+    for rel in _snapshot_files(root):
+        shutil.copy2(root / rel, tmp / rel.replace("/", "__"))
     (tmp / "state.json").write_text(json.dumps({"committed": committed, "entries": _entries(root)}))
     os.replace(tmp, root / PENDING_DIR)
 
@@ -136,12 +173,23 @@ def repair(root: Path, committed: int) -> bool:
             shutil.rmtree(path)
         else:
             path.unlink()
-    for rel in _SNAPSHOT_FILES:
-        saved = pending / rel.replace("/", "__")
-        if saved.exists():
-            shutil.copy2(saved, root / rel)
+    for saved in pending.iterdir():
+        if saved.name != "state.json":
+            dst = root / saved.name.replace("__", "/")
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(saved, dst)
     shutil.rmtree(pending)
     return True
 
 
-__all__ = ["PENDING_DIR", "RootLockedError", "begin_episode", "end_episode", "lock_path", "repair", "root_lock", "write_atomic"]
+__all__ = [
+    "PENDING_DIR",
+    "RootLockedError",
+    "begin_episode",
+    "compact_episode_metadata",
+    "end_episode",
+    "lock_path",
+    "repair",
+    "root_lock",
+    "write_atomic",
+]
