@@ -33,13 +33,12 @@ from tqdm import tqdm
 
 from datasets_gen import store
 from datasets_gen.options import cli
-from lerobot_eam.envs.configuration import GraspSchedule, PandaGraspConfig
+from lerobot_eam.envs.configuration import GENERATION_FILE, PandaGraspConfig, image_key
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
 
 logger = logging.getLogger(__name__)
 
-GENERATION_FILE = "meta/eam_generation.json"
 STATE_NAMES = ["x", "y", "z", "yaw", "gripper"]
 GRASP_TARGET_KEY = "grasp_target"
 MAX_ATTEMPTS_PER_EPISODE = 20
@@ -130,7 +129,7 @@ def derive_seed(*parts: int) -> int:
 def dataset_features(env_cfg: PandaGraspConfig, video: bool) -> dict:
     n = env_cfg.image_size
     img = {"dtype": "video" if video else "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]}
-    feats = {f"observation.images.{c}": dict(img) for c in env_cfg.camera_names}
+    feats = {image_key(c): dict(img) for c in env_cfg.camera_names}
     feats["observation.state"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     feats["action"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.
@@ -414,12 +413,12 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
     for attempt in range(MAX_ATTEMPTS_PER_EPISODE):
         expert = ScriptedGraspExpert(
             np.random.default_rng(derive_seed(cfg.seed, loc, grasp_idx, attempt)),
-            schedule=_schedule_for(cfg.env),
+            schedule=cfg.env.schedule,
         )
         frames: list[dict] = []
 
         def keep(obs, action, info, _frames=frames, _expert=expert):
-            frame = {f"observation.images.{k}": v for k, v in obs["pixels"].items()}
+            frame = {image_key(k): v for k, v in obs["pixels"].items()}
             frame["observation.state"] = obs["agent_pos"].astype(np.float32)
             frame["action"] = action.astype(np.float32)
             frame[GRASP_TARGET_KEY] = _expert.grasp.astype(np.float32)
@@ -443,9 +442,6 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
         "check the env parameters (region, object, distractors)"
     )
 
-
-def _schedule_for(env_cfg: PandaGraspConfig) -> GraspSchedule:
-    return GraspSchedule().scaled_to_fps(env_cfg.fps)
 
 
 class _DeferredSigint:
