@@ -1,4 +1,5 @@
-"""Figures people can read: dataset previews and (issue B) action-map overlays."""
+"""Figures people can read: dataset previews, action-map overlays, and :func:`save_figure`, which
+every plot of the package saves through (headless ``Agg`` backend: never opens a window)."""
 
 from __future__ import annotations
 
@@ -48,7 +49,7 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
                 ax.set_ylabel(f"episode {row}")
             ax.set_title(f"t={int(item['frame_index'])}", fontsize=8)
     fig.suptitle(f"{repo_id}: top camera; x = expert grasp target (frame 0)", fontsize=10)
-    return _save(fig, out_path, dpi=110)
+    return save_figure(fig, out_path, dpi=110)
 
 
 def _workspace_from_dataset(ds) -> Workspace:
@@ -99,11 +100,13 @@ def save_map_overlay(
         ax.set_yticks([])
     if title:
         fig.suptitle(title, fontsize=9)
-    return _save(fig, path, dpi=90)
+    return save_figure(fig, path, dpi=90)
 
 
-def _save(fig, path: str | Path, dpi: int) -> Path:
-    fig.tight_layout()
+def save_figure(fig, path: str | Path, dpi: int, rect: tuple[float, float, float, float] | None = None) -> Path:
+    """Lay out ``fig`` (``rect``: the area, in figure fractions, the axes may fill), write it to
+    ``path`` (parent directories created) at ``dpi`` and close it; returns ``path``."""
+    fig.tight_layout(rect=rect)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)

@@ -10,14 +10,9 @@ import torch
 from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
-from lerobot_eam.experiments.report import (
-    METRIC_LABELS,
-    current_invocations,
-    grasp_error_mm,
-    run_compute_s,
-    summarize,
-    write_report,
-)
+from lerobot_eam.experiments.plan import ExperimentPaths
+from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
+from lerobot_eam.experiments.tables import METRIC_LABELS, grasp_error_mm, summarize
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO_ROOT / "configs" / "experiments").glob("*.json"))
@@ -63,7 +58,7 @@ def test_translation_config_carries_the_thesis_table_8_1():
     got = {(r.dataset, r.model): r.value for r in cfg.thesis}
     assert got == {("cube_lower20", "unet"): 97.0, ("rect_lower20", "unet"): 92.0,
                    ("cube_lower20", "D4"): 96.5, ("rect_lower20", "D4"): 90.0}
-    assert all(cfg.dataset(d).env["region"] == "lower20" for d, _ in got)
+    assert all(cfg.dataset(d).env.region == "lower20" for d, _ in got)
 
 
 def test_act_config_is_offline_and_reduced():
@@ -374,8 +369,6 @@ def test_a_map_tied_to_the_image_frame_scores_as_not_equivariant():
 
 
 def test_quick_variant_never_writes_into_the_full_results(tmp_path):
-    from lerobot_eam.experiments.runner import ExperimentPaths
-
     cfg = parse_config(copy.deepcopy(tiny_config()))
     full, quick = ExperimentPaths.of(cfg, tmp_path), ExperimentPaths.of(cfg.for_quick(), tmp_path)
     assert full.exp_dir != quick.exp_dir and full.shared != quick.shared

@@ -21,8 +21,9 @@ from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from lerobot_eam.experiments.config import ConfigError, ExperimentConfig, load_config  # noqa: E402
-from lerobot_eam.pipeline import REPO_ROOT  # noqa: E402
+from lerobot_eam.experiments import ConfigError, ExperimentConfig, load_config  # noqa: E402
+from lerobot_eam.experiments.plan import ExperimentPaths, is_finished, plan_units  # noqa: E402
+from lerobot_eam.lerobot_cli import REPO_ROOT, log_package_to  # noqa: E402
 
 CONFIG_DIR = REPO_ROOT / "configs" / "experiments"
 
@@ -72,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     lst = sub.add_parser("list", help="the experiment configs and how many of their runs are finished")
     lst.add_argument("--out", default="results")
     args = ap.parse_args(argv)
+    log_package_to(sys.stderr)
 
     try:
         if args.command == "list":
@@ -91,7 +93,6 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "publish":
         from lerobot_eam.experiments.report import publish
-        from lerobot_eam.experiments.runner import plan_units
 
         try:
             path = publish(cfg, Path(args.out).resolve() / cfg.results_name, Path(args.results_md), Path(args.docs),
@@ -125,12 +126,13 @@ def main(argv: list[str] | None = None) -> int:
 
     command = "python -m lerobot_eam.experiments " + shlex.join(argv)
     summary = run_experiment(cfg, out=args.out, jobs=args.jobs, command=command, progress=not args.no_progress)
-    return 1 if summary.failed else 0
+    ran, skipped, failed = len(summary.ran), len(summary.skipped), len(summary.failed)
+    print(f"[experiments] {cfg.results_name}: {ran + skipped + failed} runs, {ran + failed} to run, {skipped} finished "
+          f"(skipped); ran {ran}, skipped {skipped}, failed {failed} in {summary.wall_s:.0f} s -> {summary.exp_dir / 'table.md'}")
+    return 1 if failed else 0
 
 
 def _list(out: Path) -> int:
-    from lerobot_eam.experiments.runner import ExperimentPaths, is_finished, plan_units
-
     for path in sorted(CONFIG_DIR.glob("*.json")):
         try:
             cfg = load_config(path)

@@ -21,6 +21,7 @@ workspace, image up = base +x, image left = base +y); grasp targets are base-fra
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from pathlib import Path
@@ -29,18 +30,26 @@ import numpy as np
 import torch
 
 from lerobot_eam.backbones.equivariance import disk_mask, rotate_bilinear
-from lerobot_eam.experiments.config import EquivarianceSpec, ExperimentConfig, env_config
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.plan import SCENE_SEED, ExperimentPaths, Unit, unit_inputs
+from lerobot_eam.experiments.specs import EquivarianceSpec
+from lerobot_eam.experiments.store import digest, machine_info, read_json, write_json
+from lerobot_eam.lerobot_cli import env_fields
+from lerobot_eam.viz import save_figure
+
+logger = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------------------------------
 # scenes and policies
 # ---------------------------------------------------------------------------------------------
-def home_scenes(env: dict, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
+def home_scenes(env: PandaGraspConfig, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Home (reset-time, unoccluded) top images of ``env`` at ``seeds``: uint8 (N, H, W, 3), and the
     targets' [x, y, yaw] (N, 3), base frame, metres / radians."""
     from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 
-    sim = PandaGraspEnv(env_config(env, "scene env"))
+    sim = PandaGraspEnv(env)
     try:
         images, targets = [], []
         for s in seeds:
@@ -161,7 +170,7 @@ def equivariance_scores(predict_map, images: torch.Tensor, angles_deg, disk_marg
     return out
 
 
-def checkpoint_equivariance(checkpoint: Path, envs: list[dict], spec: EquivarianceSpec, seed0: int) -> dict:
+def checkpoint_equivariance(checkpoint: Path, envs: list[PandaGraspConfig], spec: EquivarianceSpec, seed0: int) -> dict:
     """:func:`equivariance_scores` of an EAM checkpoint on ``spec.scenes`` home images per env."""
     policy = load_eam(checkpoint)
     seeds = [seed0 + i for i in range(spec.scenes)]
@@ -182,8 +191,6 @@ def save_map_grid(path: Path, images: np.ndarray, rows: list[tuple[str, np.ndarr
     ``rows``: (label, maps (N, H, W) logits); ``targets_px``: (row, col) of the object per scene.
     """
     import matplotlib.pyplot as plt
-
-    from lerobot_eam import viz  # noqa: F401  (selects the headless matplotlib backend)
 
     n_scenes = images.shape[0]
     fig, axes = plt.subplots(1 + len(rows), n_scenes, figsize=(1.7 * n_scenes + 1.2, 1.7 * (1 + len(rows))), squeeze=False)
@@ -206,17 +213,13 @@ def save_map_grid(path: Path, images: np.ndarray, rows: list[tuple[str, np.ndarr
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle(title, fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 # ---------------------------------------------------------------------------------------------
 # latency
 # ---------------------------------------------------------------------------------------------
-def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0: int) -> dict[str, dict]:
+def time_policies(checkpoints: dict[str, Path], env: PandaGraspConfig, episodes: int, seed0: int) -> dict[str, dict]:
     """``select_action`` latency of each checkpoint on env observations, round-robin per episode.
 
     After one untimed warm-up episode, each episode is run to its end by each policy in turn from
@@ -231,7 +234,7 @@ def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0:
     from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 
     loaded = {label: load_policy(ckpt) for label, ckpt in checkpoints.items()}
-    sim = PandaGraspEnv(env_config(env, "timing env"))
+    sim = PandaGraspEnv(env)
     first = {label: [] for label in loaded}
     every = {label: [] for label in loaded}
     try:
@@ -272,14 +275,12 @@ def time_policies(checkpoints: dict[str, Path], env: dict, episodes: int, seed0:
 # ---------------------------------------------------------------------------------------------
 # post-run analyses of an experiment (replicate 0 of every cell)
 # ---------------------------------------------------------------------------------------------
-def run_post_analyses(cfg: ExperimentConfig, paths, threads: int) -> None:
+def run_post_analyses(cfg: ExperimentConfig, paths: ExperimentPaths, threads: int) -> None:
     """Map grids (``cfg.map_grid``) and latency timing (``cfg.timing``) into ``<exp>/analysis/``.
 
     Uses the replicate-0 checkpoint of every cell; skipped when the outputs exist for the same
     checkpoints and settings.
     """
-    from lerobot_eam.experiments.runner import SCENE_SEED, Unit, digest, read_json, test_env, unit_inputs, write_json
-
     if cfg.map_grid is None and cfg.timing is None:
         return
     torch.set_num_threads(threads)
@@ -291,17 +292,17 @@ def run_post_analyses(cfg: ExperimentConfig, paths, threads: int) -> None:
     if cfg.map_grid is not None:
         eam_cells = [(d, m) for (d, m) in ckpts if cfg.model(m).policy == "eam"]
         key = digest({"ckpts": [str(ckpts[c]) for c in eam_cells], "spec": dataclasses.asdict(cfg.map_grid),
-                      "tests": [test_env(cfg.datasets[0], t) for t in cfg.tests]})
+                      "tests": [env_fields(cfg.test_env(cfg.datasets[0].name, t.name)) for t in cfg.tests]})
         meta = read_json(out / "maps.json")
         if meta is None or meta.get("key") != key or not all(Path(p).exists() for p in meta["files"]):
-            print(f"[experiments] map grids for {len(eam_cells)} models x {len(cfg.tests)} tests", flush=True)
+            logger.info("map grids for %d models x %d tests", len(eam_cells), len(cfg.tests))
             policies = {c: load_eam(ckpts[c]) for c in eam_cells}
             seeds = [SCENE_SEED + i for i in range(cfg.map_grid.scenes)]
             files = []
             for t in cfg.tests:
-                env = test_env(cfg.dataset(eam_cells[0][0]), t)
+                env = cfg.test_env(eam_cells[0][0], t.name)
                 images, targets = home_scenes(env, seeds)
-                ws = env_config(env, "scene env").workspace
+                ws = env.workspace
                 x = images_to_tensor(images)
                 with torch.no_grad():
                     rows = [(f"{cfg.dataset(d).display}\n{cfg.model(m).display}" if len(cfg.datasets) > 1 else cfg.model(m).display,
@@ -314,12 +315,10 @@ def run_post_analyses(cfg: ExperimentConfig, paths, threads: int) -> None:
         key = digest({"ckpts": {f"{d}__{m}": str(p) for (d, m), p in ckpts.items()}, "spec": dataclasses.asdict(cfg.timing)})
         meta = read_json(out / "timing.json")
         if meta is None or meta.get("key") != key:
-            env = test_env(cfg.datasets[0], cfg.tests[0])
-            print(f"[experiments] timing select_action of {len(ckpts)} checkpoints, {cfg.timing.episodes} episodes each", flush=True)
+            env = cfg.test_env(cfg.datasets[0].name, cfg.tests[0].name)
+            logger.info("timing select_action of %d checkpoints, %d episodes each", len(ckpts), cfg.timing.episodes)
             results = time_policies({f"{d}__{m}": p for (d, m), p in ckpts.items()}, env, cfg.timing.episodes, SCENE_SEED)
-            from lerobot_eam.experiments.runner import machine_info
-
-            write_json(out / "timing.json", {"key": key, "env": env, "threads": threads, "machine": machine_info(),
+            write_json(out / "timing.json", {"key": key, "env": env_fields(env), "threads": threads, "machine": machine_info(),
                                              "results": results})
 
 

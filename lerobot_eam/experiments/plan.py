@@ -1,0 +1,177 @@
+"""What an experiment runs: its units, their paths, seeds and the cache keys of their inputs.
+
+A *run* (unit of work) is one replicate of one cell: (dataset, model, replicate). It trains on its
+own dataset and is evaluated on every test condition; its record is ``runs/<run_id>.json`` and a
+finished run (JSON present, same inputs) is skipped on a re-run.
+
+Layout under ``--out`` (default ``results/``)::
+
+    <name>[_quick]/runs/<dataset>__<model>__r<k>.json   per-run record (config, metrics, wall times, paths)
+    <name>[_quick]/logs/                                 lerobot-eval logs (and per-run logs with --jobs > 1)
+    <name>[_quick]/analysis/                             map grids, latency timing (experiment specific)
+    <name>[_quick]/table.md, *.png, results_section.md, manifest.json
+    _shared[_quick]/datasets/<object>_n<N>_s<seed>_<hash>/   LeRobotDatasets, content addressed
+    _shared[_quick]/train/<policy>_<dataset>_t<seed>_<hash>/ lerobot-train output (+ .log, .json)
+    _shared[_quick]/eval/<run_id>__<test>_<hash>/              lerobot-eval output, env episode log, overlays
+
+Datasets and checkpoints live in a cache shared by all experiments and named by a hash of
+everything that determines them, so experiments with the same cell (e.g. ``rotation`` and
+``sample_sizes`` on 75 vertical rectangles, or ``vs_act``'s EAM rows) reuse one another's data and
+models instead of training them again.
+
+Seeds: dataset ``seed + r``, training ``--seed=model.seed + r``, evaluation
+``--seed=EVAL_SEED + EVAL_SEED_STRIDE * r`` (episode ``i`` uses that seed ``+ i``), so replicates
+differ and every model of one replicate sees the same test episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from datasets_gen.generate import GenerationConfig, read_generation_record
+from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.specs import EVAL_SEED_STRIDE, DatasetSpec, ModelSpec
+from lerobot_eam.experiments.store import digest, read_json
+from lerobot_eam.lerobot_cli import EVAL_SEED, env_fields, train_command
+
+SCENE_SEED = 50_000  # map analyses render scenes from seeds SCENE_SEED + i (disjoint from eval seeds)
+# Bumped when a run record gains a metric, so records without it are re-made (their training and
+# evaluations come from the caches where still valid).
+RUN_METRICS = ("is_reached", "is_success", "is_aimed")
+
+
+@dataclass(frozen=True)
+class ExperimentPaths:
+    """Where an experiment writes: ``exp_dir`` (its runs, logs, report) and ``shared`` (the cache)."""
+
+    out: Path
+    exp_dir: Path
+    shared: Path
+
+    @classmethod
+    def of(cls, cfg: ExperimentConfig, out: str | Path) -> ExperimentPaths:
+        """The standard layout under ``out`` (see the module docstring)."""
+        out = Path(out).resolve()
+        return cls(out=out, exp_dir=out / cfg.results_name, shared=out / ("_shared_quick" if cfg.quick_mode else "_shared"))
+
+    @property
+    def runs(self) -> Path:
+        return self.exp_dir / "runs"
+
+    @property
+    def locks(self) -> Path:
+        return self.shared / "locks"
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One replicate of one cell: trained once, evaluated on every test condition."""
+
+    dataset: str
+    model: str
+    replicate: int
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.dataset}__{self.model}__r{self.replicate}"
+
+
+def plan_units(cfg: ExperimentConfig) -> list[Unit]:
+    """Every (dataset, model, replicate) of the experiment, replicate-major so that early results cover all cells."""
+    return [Unit(d.name, m.name, r) for r in range(cfg.replicates) for d in cfg.datasets for m in cfg.models]
+
+
+def eval_seed(replicate: int) -> int:
+    """The ``--seed`` of replicate ``replicate``'s evaluations (a block of EVAL_SEED_STRIDE seeds each)."""
+    return EVAL_SEED + EVAL_SEED_STRIDE * replicate
+
+
+def generation_config(spec: DatasetSpec, replicate: int, paths: ExperimentPaths) -> GenerationConfig:
+    """The :class:`GenerationConfig` of replicate ``replicate`` of ``spec``, rooted in the shared cache."""
+    seed = spec.seed + replicate
+    probe = GenerationConfig(repo_id="eam_exp/probe", root="", num_locations=spec.num_locations,
+                             grasps_per_location=spec.grasps_per_location, seed=seed, env=spec.env)
+    identity = probe.identity()
+    identity.pop("repo_id")
+    identity["num_locations"] = spec.num_locations
+    per_location = f"x{spec.grasps_per_location}" if spec.grasps_per_location > 1 else ""
+    name = f"{spec.env.object}_n{spec.num_locations}{per_location}_s{seed}_{digest(identity)}"
+    return dataclasses.replace(probe, repo_id=f"eam_exp/{name}", root=str(paths.shared / "datasets" / name))
+
+
+def dataset_complete(gen: GenerationConfig) -> bool:
+    """Whether ``gen``'s dataset exists with every episode (a cache entry ready to read)."""
+    root = Path(gen.root)
+    record = read_generation_record(root) if root.exists() else None
+    return record is not None and len(record["episodes"]) >= gen.num_episodes
+
+
+@dataclass(frozen=True)
+class TrainPlan:
+    """A ``lerobot-train`` run in the shared cache: its name, output dir, command and seed."""
+
+    name: str
+    train_dir: Path
+    cmd: tuple[str, ...]
+    seed: int
+
+    @property
+    def checkpoint(self) -> Path:
+        """The final checkpoint: never a selected one (thesis protocol)."""
+        return self.train_dir / "checkpoints" / "last" / "pretrained_model"
+
+    @property
+    def complete(self) -> bool:
+        return (self.checkpoint / "model.safetensors").exists()
+
+
+def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: ExperimentPaths) -> TrainPlan:
+    """The ``lerobot-train`` command of ``model`` on ``gen``'s dataset (same code path as the CLI)."""
+    seed = model.seed + replicate
+    ds_name = Path(gen.root).name
+    spec = {"dataset": ds_name, "policy": model.policy, "args": model.args, "steps": model.steps,
+            "batch_size": model.batch_size, "seed": seed, "num_workers": model.num_workers}
+    tag = model.policy + (f"-{model.args['backbone']}" if "backbone" in model.args else "")
+    name = f"{tag}_{ds_name}_t{seed}_{digest(spec)}"
+    train_dir = paths.shared / "train" / name
+    cmd = train_command(model.policy, model.args, gen.repo_id, gen.root, train_dir, steps=model.steps,
+                        batch_size=model.batch_size, seed=seed, num_workers=model.num_workers, job_name=name)
+    return TrainPlan(name=name, train_dir=train_dir, cmd=tuple(cmd), seed=seed)
+
+
+def unit_inputs(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> tuple[GenerationConfig, TrainPlan, str]:
+    """The unit's dataset config, training plan and a key over everything its record depends on."""
+    gen = generation_config(cfg.dataset(unit.dataset), unit.replicate, paths)
+    plan = train_plan(cfg.model(unit.model), gen, unit.replicate, paths)
+    key = digest({
+        "train": plan.name,
+        "tests": [env_fields(cfg.test_env(unit.dataset, t.name)) for t in cfg.tests] if cfg.evaluate else None,
+        "test_names": [t.name for t in cfg.tests],
+        "episodes": cfg.eval_episodes if cfg.evaluate else None,
+        "equivariance": dataclasses.asdict(cfg.equivariance) if cfg.equivariance else None,
+        "metrics": RUN_METRICS,
+    })
+    return gen, plan, key
+
+
+def is_finished(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> bool:
+    """Whether the unit's record exists and was made from the same inputs."""
+    record = read_json(paths.runs / f"{unit.run_id}.json")
+    return record is not None and record.get("unit_key") == unit_inputs(cfg, unit, paths)[2]
+
+
+__all__ = [
+    "SCENE_SEED",
+    "ExperimentPaths",
+    "TrainPlan",
+    "Unit",
+    "dataset_complete",
+    "eval_seed",
+    "generation_config",
+    "is_finished",
+    "plan_units",
+    "train_plan",
+    "unit_inputs",
+]

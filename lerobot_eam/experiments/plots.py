@@ -1,0 +1,106 @@
+"""The figures of an experiment report: rates per test, map equivariance, cost.
+
+Every figure is saved through :func:`lerobot_eam.viz.save_figure` (headless backend).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+
+from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.tables import METRIC_LABELS
+from lerobot_eam.viz import save_figure
+
+
+def plot_rates(cfg: ExperimentConfig, rows: list[dict], metric: str, path: Path) -> Path:
+    """Grouped bars, one panel per test: x = training data, bars = models; error bar = std,
+    dots = min / max over replicates, red star = thesis value."""
+    tests = cfg.tests
+    panel_w = max(2.6, 0.8 + 0.55 * len(cfg.datasets) * len(cfg.models))
+    fig, axes = plt.subplots(1, len(tests), figsize=(panel_w * len(tests) + 0.6, 3.4), squeeze=False, sharey=True)
+    width = 0.8 / len(cfg.models)
+    for ax, t in zip(axes[0], tests, strict=True):
+        for j, m in enumerate(cfg.models):
+            xs, means, stds, lo, hi = [], [], [], [], []
+            for i, d in enumerate(cfg.datasets):
+                r = next(r for r in rows if (r["dataset"], r["model"], r["test"]) == (d.name, m.name, t.name))
+                s = r[metric]
+                x = i - 0.4 + width * (j + 0.5)
+                if s["n"]:
+                    xs.append(x)
+                    means.append(s["mean"])
+                    stds.append(s["std"])
+                    lo.append(s["min"])
+                    hi.append(s["max"])
+                ref = r[f"thesis_{metric}"]
+                if ref is not None:
+                    ax.plot(x, ref, "*", color="red", markersize=9, zorder=5, label="thesis" if i == 0 and j == 0 else None)
+            ax.bar(xs, means, width * 0.95, yerr=stds, capsize=2, label=m.display)
+            ax.plot(xs, lo, ".", color="black", markersize=3)
+            ax.plot(xs, hi, ".", color="black", markersize=3)
+        ax.set_xticks(range(len(cfg.datasets)))
+        ax.set_xticklabels([d.display for d in cfg.datasets], fontsize=7, rotation=15)
+        ax.set_title(f"test: {t.display}", fontsize=9)
+        ax.set_ylim(0, 105)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].set_ylabel(metric + " %")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower right")
+    fig.suptitle(f"{cfg.title}: {METRIC_LABELS[metric]}, mean ± std over replicates, dots min/max", fontsize=8)
+    return save_figure(fig, path, dpi=100, rect=(0, 0.06, 1, 1))
+
+
+def plot_equivariance(cfg: ExperimentConfig, eq_rows: list[dict], path: Path) -> Path:
+    """Bars of the map-equivariance correlation per model, one panel per rotation angle."""
+    angles = sorted({r["angle"] for r in eq_rows}, key=float)
+    fig, axes = plt.subplots(1, len(angles), figsize=(3.2 * len(angles) + 0.5, 3.2), squeeze=False, sharey=True)
+    width = 0.8 / len(cfg.models)
+    for ax, angle in zip(axes[0], angles, strict=True):
+        for j, m in enumerate(cfg.models):
+            xs, means, stds = [], [], []
+            for i, d in enumerate(cfg.datasets):
+                r = next((r for r in eq_rows if (r["dataset"], r["model"], r["angle"]) == (d.name, m.name, angle)), None)
+                if r is not None:
+                    xs.append(i - 0.4 + width * (j + 0.5))
+                    means.append(r["corr"]["mean"])
+                    stds.append(r["corr"]["std"])
+            ax.bar(xs, means, width * 0.95, yerr=stds, capsize=2, label=m.display)
+        ax.set_xticks(range(len(cfg.datasets)))
+        ax.set_xticklabels([d.display for d in cfg.datasets], fontsize=7)
+        ax.set_title(f"rotation {angle} deg", fontsize=9)
+        ax.set_ylim(min(0.0, *(r["corr"]["min"] for r in eq_rows)), 1.02)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].set_ylabel("corr(map(g x), g map(x))")
+    axes[0, -1].legend(fontsize=7)
+    fig.suptitle(f"{cfg.title}: map equivariance (1 = equivariant), mean ± std over replicates", fontsize=8)
+    return save_figure(fig, path, dpi=100)
+
+
+def plot_cost(cfg: ExperimentConfig, rows: list[dict], timing: dict, path: Path) -> Path:
+    """Training wall time per run and select_action latency per model (log scale)."""
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2), squeeze=False)
+    width = 0.8 / len(cfg.models)
+    for j, m in enumerate(cfg.models):
+        xs, train, lat = [], [], []
+        for i, d in enumerate(cfg.datasets):
+            r = next((r for r in rows if r["dataset"] == d.name and r["model"] == m.name), None)
+            t = timing["results"].get(f"{d.name}__{m.name}")
+            xs.append(i - 0.4 + width * (j + 0.5))
+            train.append(r["train_s"]["mean"] if r and r["train_s"]["n"] else 0.0)
+            lat.append(t["first_call_ms"] if t else 0.0)
+        axes[0, 0].bar(xs, train, width * 0.95, label=m.display)
+        axes[0, 1].bar(xs, lat, width * 0.95, label=m.display)
+    for ax, ylabel in zip(axes[0], ("train s / run", "first select_action ms"), strict=True):
+        ax.set_xticks(range(len(cfg.datasets)))
+        ax.set_xticklabels([d.display for d in cfg.datasets], fontsize=7)
+        ax.set_ylabel(ylabel)
+        ax.set_yscale("log")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 1].legend(fontsize=7)
+    fig.suptitle(f"{cfg.title}: cost on this CPU", fontsize=9)
+    return save_figure(fig, path, dpi=100)
+
+
+__all__ = ["plot_cost", "plot_equivariance", "plot_rates"]

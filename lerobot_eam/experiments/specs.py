@@ -1,0 +1,266 @@
+"""The parts of an experiment config: datasets, models, tests, thesis numbers, analyses, quick mode.
+
+Each part validates itself on construction and raises :class:`ConfigError` saying what is wrong;
+:mod:`.config` assembles them into an :class:`~.config.ExperimentConfig` and :mod:`.parsing`
+builds them from JSON. Rates are percent; ``steps`` are optimizer updates of ``batch_size`` frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field, fields
+
+from lerobot_eam.envs.configuration import PandaGraspConfig
+
+POLICIES = ("eam", "act")
+METRICS = ("is_reached", "is_success")
+EVAL_SEED_STRIDE = 1000  # replicate r is evaluated on seeds EVAL_SEED + 1000 r + [0, eval_episodes)
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+# Set by the runner for every run; a config must not fight over them.
+RESERVED_ENV_KEYS = ("episode_log", "terminate_on_success")
+RESERVED_POLICY_ARGS = ("type", "device", "push_to_hub", "path", "overlay_dir", "max_overlays", "repo_id")
+
+
+class ConfigError(ValueError):
+    """An experiment config is malformed: unknown key, missing key, wrong type or bad value."""
+
+
+def check_name(kind: str, name: str) -> None:
+    if not NAME_RE.match(name) or "__" in name:
+        raise ConfigError(f"{kind} name {name!r} must be letters, digits, '_', '-', '.' (no '__': it separates run-id parts)")
+
+
+def _check_env_keys(env: dict, what: str) -> None:
+    known = {f.name for f in fields(PandaGraspConfig)}
+    unknown = sorted(set(env) - known)
+    if unknown:
+        raise ConfigError(f"{what}: unknown env field(s) {unknown}; PandaGraspConfig fields are {sorted(known)}")
+    reserved = sorted(set(env) & set(RESERVED_ENV_KEYS))
+    if reserved:
+        raise ConfigError(f"{what}: {reserved} are set by the experiment runner, remove them")
+
+
+def env_config(env: dict, what: str, base: PandaGraspConfig | None = None) -> PandaGraspConfig:
+    """A validated :class:`PandaGraspConfig`: ``base`` (default: the defaults) with the fields in
+    ``env`` replaced (ConfigError on unknown fields or bad values)."""
+    _check_env_keys(env, what)
+    try:
+        return dataclasses.replace(base, **env) if base is not None else PandaGraspConfig.from_dict(dict(env))
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{what}: {e}") from None
+
+
+@dataclass
+class DatasetSpec:
+    """A training dataset of ``num_locations`` object placements (one grasp each by default).
+
+    Replicate ``r`` is generated with seed ``seed + r``: independently sampled placements. The
+    placements of a seed depend only on (seed, location index), so for one seed the 20-location
+    dataset is a prefix of the 75-location one (nested sample sizes, independent replicates).
+    """
+
+    name: str
+    num_locations: int
+    env: PandaGraspConfig  # JSON: an object of PandaGraspConfig fields (the others keep their defaults)
+    label: str | None = None
+    grasps_per_location: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_name("dataset", self.name)
+        if self.num_locations < 1:
+            raise ConfigError(f"num_locations must be >= 1, got {self.num_locations}")
+        if self.grasps_per_location < 1:
+            raise ConfigError(f"grasps_per_location must be >= 1, got {self.grasps_per_location}")
+        if not isinstance(self.env, PandaGraspConfig):
+            raise ConfigError(f"env must be a PandaGraspConfig, got a {type(self.env).__name__}")
+
+    @property
+    def display(self) -> str:
+        return self.label or self.name
+
+
+@dataclass
+class ModelSpec:
+    """A policy trained with ``lerobot-train --policy.type=<policy> --policy.<k>=<v> ...``.
+
+    ``steps`` optimizer updates of ``batch_size`` frames; the final checkpoint
+    (``checkpoints/last``) is the one evaluated, never a selected one. Replicate ``r`` trains
+    with ``--seed=seed + r``.
+    """
+
+    name: str
+    policy: str
+    steps: int
+    args: dict = field(default_factory=dict)
+    label: str | None = None
+    batch_size: int = 16
+    seed: int = 1000
+    num_workers: int = 0
+
+    def __post_init__(self) -> None:
+        check_name("model", self.name)
+        if self.policy not in POLICIES:
+            raise ConfigError(f"policy must be one of {POLICIES}, got {self.policy!r}")
+        if self.steps < 1:
+            raise ConfigError(f"steps must be >= 1, got {self.steps}")
+        if self.batch_size < 1:
+            raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.num_workers < 0:
+            raise ConfigError(f"num_workers must be >= 0, got {self.num_workers}")
+        reserved = sorted(set(self.args) & set(RESERVED_POLICY_ARGS))
+        if reserved:
+            raise ConfigError(f"args {reserved} are set by the experiment runner, remove them")
+        for k, v in self.args.items():
+            if not isinstance(v, str | int | float | bool | type(None)):
+                raise ConfigError(f"args.{k}: values are passed as --policy.{k}=<value>, got a {type(v).__name__}")
+        if self.policy == "eam":
+            backbone = self.args.get("backbone")
+            if not isinstance(backbone, str):
+                raise ConfigError("an 'eam' model needs args.backbone ('unet', 'C4', 'C8', 'D4', ...)")
+            if backbone != "unet":
+                from lerobot_eam.backbones import from_name
+
+                try:
+                    from_name(backbone)
+                except ValueError as e:
+                    raise ConfigError(f"args.backbone: {e}") from None
+        if self.policy == "act" and self.args.get("pretrained_backbone_weights", "missing") is not None:
+            raise ConfigError(
+                "an 'act' model needs args.pretrained_backbone_weights = null: the default ImageNet "
+                "weights are a download, and these machines are offline"
+            )
+
+    @property
+    def display(self) -> str:
+        return self.label or self.name
+
+    def describe(self) -> str:
+        """The training configuration in one line, as stated under the results table."""
+        args = ", ".join(f"{k}={'null' if v is None else v}" for k, v in self.args.items())
+        return f"`{self.policy}` ({args}); {self.steps} steps x batch {self.batch_size}, final checkpoint"
+
+
+@dataclass
+class TestSpec:
+    """A test condition: env overrides applied on top of the training dataset's env."""
+
+    name: str
+    env: dict = field(default_factory=dict)
+    label: str | None = None
+
+    def __post_init__(self) -> None:
+        check_name("test", self.name)
+        _check_env_keys(self.env, "env")
+
+    @property
+    def display(self) -> str:
+        return self.label or self.name
+
+
+@dataclass
+class ThesisRef:
+    """A number published in the thesis for one (dataset, model, test) cell, percent."""
+
+    dataset: str
+    model: str
+    test: str
+    value: float
+    metric: str = "is_reached"
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.metric not in METRICS:
+            raise ConfigError(f"metric must be one of {METRICS}, got {self.metric!r}")
+        if not 0.0 <= self.value <= 100.0:
+            raise ConfigError(f"value is a percentage in [0, 100], got {self.value}")
+
+
+OUTSIDE_FILLS = ("table", "black")
+
+
+@dataclass
+class EquivarianceSpec:
+    """Map-equivariance score (rotation experiment): ``scenes`` home images per test condition.
+
+    For each image ``x`` and rotation ``g`` by ``angles_deg``: compare ``map(g x)`` with
+    ``g map(x)``. Multiples of 90 degrees use ``torch.rot90`` (exact on the grid); other angles a
+    bilinear rotation of disk-masked images, compared inside the disk shrunk by ``disk_margin_px``.
+    ``outside_fill``: what replaces the image outside the disk, ``"table"`` (the median colour of
+    the image's outer ring, so the scene still looks like a table) or ``"black"``. Black puts an
+    edge no training image has into every scene, and some trained maps peak on it.
+    """
+
+    scenes: int = 8
+    angles_deg: list[float] = field(default_factory=lambda: [90.0, 45.0])
+    disk_margin_px: float = 2.0
+    outside_fill: str = "table"
+
+    def __post_init__(self) -> None:
+        if self.scenes < 1:
+            raise ConfigError(f"scenes must be >= 1, got {self.scenes}")
+        if not self.angles_deg or any(a % 360 == 0 for a in self.angles_deg):
+            raise ConfigError(f"angles_deg must be non-empty and exclude multiples of 360, got {self.angles_deg}")
+        if self.disk_margin_px < 0:
+            raise ConfigError(f"disk_margin_px must be >= 0, got {self.disk_margin_px}")
+        if self.outside_fill not in OUTSIDE_FILLS:
+            raise ConfigError(f"outside_fill must be one of {OUTSIDE_FILLS}, got {self.outside_fill!r}")
+
+
+@dataclass
+class MapGridSpec:
+    """Grids of predicted maps (thesis Fig. 8.5 / 8.6 / 8.9 / 8.12): one figure per test condition."""
+
+    scenes: int = 4
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.scenes <= 12:
+            raise ConfigError(f"scenes must be in [1, 12], got {self.scenes}")
+
+
+@dataclass
+class TimingSpec:
+    """In-process ``select_action`` latency of each cell's replicate-0 checkpoint, round-robin."""
+
+    episodes: int = 10
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+
+
+@dataclass
+class QuickSpec:
+    """``--quick``: a smoke run of the same plumbing with tiny sizes (results in ``<name>_quick/``)."""
+
+    num_locations: int = 3
+    replicates: int = 1
+    steps: int = 10
+    batch_size: int = 4
+    eval_episodes: int = 2
+    scenes: int = 2
+    timing_episodes: int = 2
+    datasets: list[str] | None = None
+    models: list[str] | None = None
+    tests: list[str] | None = None
+
+    def __post_init__(self) -> None:
+        for k in ("num_locations", "replicates", "steps", "batch_size", "eval_episodes", "scenes", "timing_episodes"):
+            if getattr(self, k) < 1:
+                raise ConfigError(f"{k} must be >= 1, got {getattr(self, k)}")
+
+
+__all__ = [
+    "ConfigError",
+    "DatasetSpec",
+    "EquivarianceSpec",
+    "MapGridSpec",
+    "ModelSpec",
+    "QuickSpec",
+    "TestSpec",
+    "ThesisRef",
+    "TimingSpec",
+    "check_name",
+    "env_config",
+]

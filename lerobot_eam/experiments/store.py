@@ -1,0 +1,67 @@
+"""Storage helpers of the experiment runner: cache-key digests, atomic JSON, locks, machine info."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+
+
+def digest(obj) -> str:
+    """A short stable hash of a JSON-able object (cache keys)."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def write_json(path: Path, obj) -> None:
+    """Write atomically: a reader (or a killed writer) never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=str))
+    os.replace(tmp, path)
+
+
+def read_json(path: Path) -> dict | None:
+    """The JSON object in ``path``, or None when it is missing or unreadable."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+@contextlib.contextmanager
+def locked(lock_dir: Path, name: str):
+    """An exclusive inter-process lock on a cache entry (released when the process dies)."""
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    with open(lock_dir / f"{name}.lock", "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def machine_info() -> dict:
+    """Where a measurement was taken: host name, architecture, cores, Python, platform."""
+    return {
+        "node": platform.node(),
+        "machine": platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+    }
+
+
+def threads_per_job(jobs: int) -> int:
+    """Cores / jobs torch threads per process, capped by an ``OMP_NUM_THREADS`` the caller set."""
+    threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
+    user = os.environ.get("OMP_NUM_THREADS")
+    if user and user.isdigit() and 0 < int(user) < threads:
+        threads = int(user)
+    return threads
+
+
+__all__ = ["digest", "locked", "machine_info", "read_json", "threads_per_job", "write_json"]

@@ -1,0 +1,251 @@
+"""The one module that runs LeRobot's CLIs: ``lerobot-train`` and ``lerobot-eval`` as subprocesses.
+
+It builds their command lines (draccus flags), runs them with their output in a log file and a
+progress bar fed by LeRobot's own tqdm counters, reads the env's episode log that ``lerobot-eval``
+writes (``--env.episode_log``), computes an evaluation's metrics from it and redraws the policy's
+overlays with the true object centre. What to run, seeds and caching are
+:mod:`lerobot_eam.experiments`' business; the README's main job (:mod:`lerobot_eam.pipeline`) is
+a preset of those experiments.
+
+Metrics (counts over an evaluation's seeded episodes, and the same as percent of episodes):
+``is_reached`` (thesis metric: TCP inside the grasp region when the gripper closes), ``is_aimed``
+(the commanded grasp point inside it: the map's accuracy without the arm's physics) and
+``is_success`` (lifted and held).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.viz import save_map_overlay
+from lerobot_eam.workspace import Workspace
+
+logger = logging.getLogger(__name__)
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+EVAL_SEED = 1000  # lerobot-eval's default seed: episode i uses seed EVAL_SEED + i
+EPISODE_LOG = "episodes.jsonl"  # the env's episode log inside an evaluation's output dir
+# Passed on every lerobot-eval command line, default or not, so a command says what it evaluates.
+ALWAYS_PASSED_ENV_FIELDS = ("object", "rotation", "region", "distractors")
+# LeRobot's outer bars only ("Training", "Stepping through eval batches"), not the per-rollout ones.
+_PROGRESS = re.compile(rb"(?:Training|Stepping through eval batches): +\d+%\|[^|]*\| *(\d+)/(\d+)")
+
+
+def log_package_to(stream) -> logging.Handler:
+    """Show this package's INFO messages on ``stream`` (a CLI's terminal, a worker's log file)
+    instead of where an earlier call sent them; returns the handler."""
+    package = logging.getLogger("lerobot_eam")
+    for old in [h for h in package.handlers if h.get_name() == __name__]:
+        package.removeHandler(old)
+    handler = logging.StreamHandler(stream)
+    handler.set_name(__name__)
+    handler.setFormatter(logging.Formatter("[%(name)s] %(message)s"))
+    package.addHandler(handler)
+    package.setLevel(logging.INFO)
+    package.propagate = False  # a root handler (some libraries install one) would print every line twice
+    return handler
+
+
+def lerobot_bin(name: str) -> str:
+    """Path of a console script (``lerobot-train``...) of the running interpreter's venv."""
+    candidate = Path(sys.executable).parent / name
+    return str(candidate) if candidate.exists() else name
+
+
+def cli_value(v) -> str:
+    """A JSON value as LeRobot's draccus CLI reads it (``null``, ``true``, numbers, strings)."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# command lines
+# ---------------------------------------------------------------------------------------------
+def env_fields(env: PandaGraspConfig) -> dict:
+    """``env`` as ``--env.*`` values: :data:`ALWAYS_PASSED_ENV_FIELDS`, then every other field
+    that differs from :class:`PandaGraspConfig`'s default (in field order)."""
+    full, defaults = env.to_dict(), PandaGraspConfig().to_dict()
+    out = {k: full[k] for k in ALWAYS_PASSED_ENV_FIELDS}
+    out.update({k: v for k, v in full.items() if k not in ALWAYS_PASSED_ENV_FIELDS and v != defaults[k]})
+    return out
+
+
+def env_cli_args(env: PandaGraspConfig) -> list[str]:
+    """The ``--env.*`` flags of ``env`` (see :func:`env_fields`)."""
+    return [f"--env.{k}={cli_value(v)}" for k, v in env_fields(env).items()]
+
+
+def train_command(policy: str, policy_args: dict, repo_id: str, root: str | Path, output_dir: Path, *, steps: int,
+                  batch_size: int, seed: int, num_workers: int, job_name: str) -> list[str]:
+    """``lerobot-train --policy.type=<policy> --policy.<k>=<v> ...`` on a local dataset, CPU, no hub, no wandb;
+    the only checkpoint saved is the final one (``checkpoints/last``)."""
+    cmd = [lerobot_bin("lerobot-train"), f"--policy.type={policy}"]
+    cmd += [f"--policy.{k}={cli_value(v)}" for k, v in policy_args.items()]
+    cmd += [
+        f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--output_dir={output_dir}",
+        f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={steps}",
+        f"--log_freq={max(1, min(100, steps // 4))}", f"--num_workers={num_workers}", f"--seed={seed}",
+        "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false", f"--job_name={job_name}",
+    ]
+    return cmd
+
+
+def eval_key_args(checkpoint: Path, env: PandaGraspConfig, n_episodes: int, seed: int,
+                  max_overlays: int | None) -> list[str]:
+    """The ``lerobot-eval`` arguments that determine its result (output paths and vectorisation do not)."""
+    args = [f"--policy.path={checkpoint}", "--env.type=eam_panda", *env_cli_args(env),
+            f"--eval.n_episodes={n_episodes}", f"--seed={seed}"]
+    if max_overlays is not None:
+        args.append(f"--policy.max_overlays={max_overlays}")
+    return args
+
+
+def eval_command(key_args: list[str], output_dir: Path, batch_size: int, async_envs: bool, overlays: bool) -> list[str]:
+    """``lerobot-eval`` with ``key_args``, the env's episode log in ``output_dir/episodes.jsonl`` and,
+    with ``overlays`` (EAM policies), the policy's overlays in ``output_dir/overlays``."""
+    cmd = [lerobot_bin("lerobot-eval"), *key_args, f"--eval.batch_size={batch_size}",
+           f"--eval.use_async_envs={cli_value(async_envs)}", f"--output_dir={output_dir}",
+           f"--env.episode_log={output_dir / EPISODE_LOG}"]
+    if overlays:
+        cmd.append(f"--policy.overlay_dir={output_dir / 'overlays'}")
+    return cmd
+
+
+# ---------------------------------------------------------------------------------------------
+# running
+# ---------------------------------------------------------------------------------------------
+def run_logged(cmd: list[str], log_path: Path, desc: str) -> float:
+    """Run a LeRobot command, its output to ``log_path``; returns wall seconds. Raises with the log tail."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    logger.info("%s: %s (log: %s)", desc, " ".join(cmd), log_path)
+    t0 = time.time()
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
+        _follow_progress(proc, log_path, desc)
+    if proc.returncode != 0:
+        tail = log_path.read_text()[-3000:]
+        raise RuntimeError(f"{desc} failed (exit {proc.returncode}); last lines of {log_path}:\n{tail}")
+    return time.time() - t0
+
+
+def _follow_progress(proc: subprocess.Popen, log_path: Path, desc: str) -> None:
+    """Wait for ``proc``, showing a progress bar fed by the tqdm counters LeRobot writes to the log."""
+    from tqdm import tqdm
+
+    bar = None
+    while proc.poll() is None:
+        time.sleep(1.0)
+        hits = _PROGRESS.findall(log_path.read_bytes()[-65536:])
+        if hits:
+            done, total = (int(v) for v in hits[-1])
+            if bar is None or bar.total != total:
+                if bar is not None:
+                    bar.close()
+                bar = tqdm(total=total, desc=f"  {desc}", leave=False)
+            bar.n = done
+            bar.refresh()
+    if bar is not None:
+        bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# episode logs, metrics, overlays
+# ---------------------------------------------------------------------------------------------
+def seeded_episodes(log_path: Path) -> list[dict]:
+    """Episode records of lerobot-eval's episodes, by seed (auto-reset leftovers have no seed)."""
+    if not log_path.exists():
+        return []
+    recs = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    return sorted((r for r in recs if r["seed"] is not None), key=lambda r: r["seed"])
+
+
+def evaluated_episodes(eval_dir: Path, seed: int, n_episodes: int) -> list[dict]:
+    """The ``n_episodes`` episodes of seeds ``seed..seed + n - 1`` (lerobot-eval runs whole vector-env
+    batches: episodes past n are dropped); RuntimeError when some are missing."""
+    log = eval_dir / EPISODE_LOG
+    episodes = [r for r in seeded_episodes(log) if seed <= r["seed"] < seed + n_episodes]
+    if len(episodes) != n_episodes:
+        raise RuntimeError(f"{log}: {len(episodes)} logged episodes with seeds {seed}..{seed + n_episodes - 1}, "
+                           f"expected {n_episodes}")
+    return episodes
+
+
+def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
+    """Counts and percentages of reached / lifted / aimed ``episodes`` (aimed: None for logs from before
+    the metric existed), with lerobot-eval's own ``pc_success`` and ``eval_s`` from ``eval_info.json``."""
+    n = len(episodes)
+    info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+    reached = sum(bool(r["is_reached"]) for r in episodes)
+    lifted = sum(bool(r["is_success"]) for r in episodes)
+    aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
+    return {
+        "seeds": [episodes[0]["seed"], episodes[-1]["seed"]],
+        "n": n,
+        "reached": reached,
+        "lifted": lifted,
+        "is_reached_pct": 100.0 * reached / n,
+        "is_success_pct": 100.0 * lifted / n,
+        "aimed": aimed,
+        "is_aimed_pct": None if aimed is None else 100.0 * aimed / n,
+        "pc_success_lerobot": info.get("pc_success"),
+        "lerobot_eval_s": info.get("eval_s"),
+    }
+
+
+def compose_overlays(eval_dir: Path, episodes: list[dict], workspace: Workspace, count: int = 4,
+                     start_seed: int = EVAL_SEED) -> list[Path]:
+    """Redraw the policy's first overlays with the true object centre from the env log.
+
+    Overlay ``i`` is the ``i``-th decode of the eval, i.e. the episode with seed ``start_seed + i``
+    (the ``--seed`` lerobot-eval ran with).
+    """
+    by_seed = {r["seed"]: r for r in episodes}
+    out = []
+    for i in range(count):
+        npz = eval_dir / "overlays" / f"overlay_{i:04d}.npz"
+        rec = by_seed.get(start_seed + i)
+        if not npz.exists() or rec is None:
+            break
+        d = np.load(npz)
+        tx, ty, _ = rec["target_pose"]
+        path = eval_dir / f"report_overlay_{i}.png"
+        verdict = "lifted" if rec["is_success"] else ("reached" if rec["is_reached"] else "missed")
+        save_map_overlay(
+            path, d["image"].astype(np.float32), d["map"], workspace, decoded_xy=tuple(d["decoded_xy"]),
+            true_xy=(tx, ty), title=f"episode {i}: {verdict}",
+        )
+        out.append(path)
+    return out
+
+
+__all__ = [
+    "EVAL_SEED",
+    "REPO_ROOT",
+    "cli_value",
+    "compose_overlays",
+    "env_cli_args",
+    "env_fields",
+    "eval_command",
+    "eval_key_args",
+    "eval_metrics",
+    "evaluated_episodes",
+    "lerobot_bin",
+    "log_package_to",
+    "run_logged",
+    "seeded_episodes",
+    "train_command",
+]
