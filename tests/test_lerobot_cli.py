@@ -87,3 +87,40 @@ def test_shipped_train_configs_parse(backbone):
     assert cfg.policy.type == "eam"
     assert cfg.policy.backbone.lower() == backbone
     assert cfg.policy.push_to_hub is False and cfg.batch_size == 16
+
+
+# ---------------------------------------------------------------------------------------------
+# lerobot_eam.lerobot_cli: command lines and metrics (no subprocess)
+# ---------------------------------------------------------------------------------------------
+def test_eval_flags_name_the_condition_and_every_non_default_env_field():
+    from lerobot_eam.lerobot_cli import env_cli_args, env_fields
+
+    env = PandaGraspConfig(object="rect", distractors=2, live_camera=False)
+    assert env_fields(env) == {"object": "rect", "rotation": "none", "region": "full", "distractors": 2,
+                               "live_camera": False}
+    assert env_cli_args(env) == ["--env.object=rect", "--env.rotation=none", "--env.region=full",
+                                 "--env.distractors=2", "--env.live_camera=false"]
+    # The flags lerobot-eval gets build the same env again.
+    from lerobot_eam.envs.lerobot_env import EamPandaEnvConfig
+
+    parsed = draccus.parse(EamPandaEnvConfig, args=[a.replace("--env.", "--") for a in env_cli_args(env)])
+    assert {k: getattr(parsed, k) for k in env_fields(env)} == env_fields(env)
+
+
+def test_eval_metrics_count_the_logged_episodes_of_the_evaluated_seeds(tmp_path):
+    from lerobot_eam.lerobot_cli import eval_metrics, evaluated_episodes
+
+    (tmp_path / "eval_info.json").write_text(json.dumps({"overall": {"pc_success": 50.0, "eval_s": 3.0}}))
+    records = [
+        {"seed": 1000, "is_reached": True, "is_success": True, "is_aimed": True},
+        {"seed": 1001, "is_reached": True, "is_success": False, "is_aimed": False},
+        {"seed": 1002, "is_reached": False, "is_success": False, "is_aimed": True},  # past n: another batch's
+        {"seed": None, "is_reached": True, "is_success": True, "is_aimed": True},  # auto-reset leftover
+    ]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    m = eval_metrics(tmp_path, evaluated_episodes(tmp_path, seed=1000, n_episodes=2))
+    assert (m["n"], m["reached"], m["lifted"], m["aimed"]) == (2, 2, 1, 1)
+    assert (m["is_reached_pct"], m["is_success_pct"], m["is_aimed_pct"], m["seeds"]) == (100.0, 50.0, 50.0, [1000, 1001])
+    assert m["pc_success_lerobot"] == 50.0
+    with pytest.raises(RuntimeError, match="expected 4"):
+        evaluated_episodes(tmp_path, seed=1000, n_episodes=4)
