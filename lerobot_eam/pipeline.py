@@ -4,11 +4,12 @@ A preset of the experiment runner (:mod:`lerobot_eam.experiments`): one dataset 
 ``--num-locations`` demonstrations (``--object``, no rotation, no distractors, whole workspace),
 one EAM policy per backbone trained with ``lerobot-train`` (``--steps`` of batch 16, seed 1000,
 the recipe of ``configs/train_eam_*.json``), each evaluated with ``lerobot-eval`` on
-``--eval-episodes`` episodes (seeds 1000, 1001, ...: positions not in the dataset). Writes
-``<out>/report.md`` (table, dataset preview, overlays) beside the runner's outputs (``runs/``,
-``datasets/``, ``train/``, ``eval/``, ``table.md``). Finished stages are skipped on a re-run. The
-dataset is also linked at ``<out>/hub/eam/<object>_<N>``, the root the README's ``lerobot-train``
-commands and ``configs/train_eam_*.json`` read.
+``--eval-episodes`` episodes (seeds 1000, 1001, ...: positions not in the dataset); the backbones
+run side by side, one process each. Writes ``<out>/report.md`` (table, dataset preview, overlays,
+wall times) beside the runner's outputs (``runs/``, ``datasets/``, ``train/``, ``eval/``,
+``table.md``). Finished stages are skipped on a re-run. The dataset is also linked at
+``<out>/hub/eam/<object>_<N>``, the root the README's ``lerobot-train`` commands and
+``configs/train_eam_*.json`` read.
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ def main(argv: list[str] | None = None) -> int:
         tests=[TestSpec(name="eval")], replicates=1, eval_episodes=args.eval_episodes,
     )
     command = shlex.join(["python", "-m", "lerobot_eam.pipeline", *argv])
-    summary = run_experiment(cfg, ExperimentPaths(out=out, exp_dir=out, shared=out), command=command)
+    # The backbones train and evaluate side by side (cores // backbones torch threads each).
+    jobs = max(1, min(len(args.backbones), os.cpu_count() or 1))
+    summary = run_experiment(cfg, ExperimentPaths(out=out, exp_dir=out, shared=out), jobs=jobs, command=command)
     if summary.failed:
         print("\n".join(f"error: {run_id}: {error}" for run_id, error in summary.failed.items()), file=sys.stderr)
         return 1
@@ -72,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {m['node']} ({m['machine']}, {m['cores']} cores, CPU only). "
         f"Command: `bash scripts/main.sh` (`{command}`).", "",
         f"- dataset `{link.relative_to(out)}`: {ds['episodes']} episodes of {args.object}s, {ds['failed_attempts']} failed "
-        f"expert attempts dropped, generated in {fmt(ds['generation_s'])} s" + (" (reused)" if ds["reused"] else ""),
+        f"expert attempts dropped, generated in {fmt(ds['generation_s'])} s",
         f"- training: `lerobot-train`, {args.steps} steps of batch 16 per backbone; evaluation: `lerobot-eval`, "
         f"{args.eval_episodes} episodes (seeds {seeds[0]}..{seeds[1]}, positions not in the dataset)", "",
         "| backbone | is_success (lift) | is_reached (thesis metric) | lerobot pc_success | train s | eval s |",
