@@ -11,7 +11,10 @@ matplotlib.use("Agg")  # headless; never opens a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from lerobot_eam.envs.configuration import TOP_CAMERA, image_key  # noqa: E402
 from lerobot_eam.workspace import Workspace  # noqa: E402
+
+TOP_IMAGE_KEY = image_key(TOP_CAMERA)
 
 
 def _to_hwc_uint8(img) -> np.ndarray:
@@ -39,7 +42,7 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
         for col, k in enumerate(picks):
             item = ds[int(idx[k])]
             ax = axes[row, col]
-            ax.imshow(_to_hwc_uint8(item["observation.images.top"].numpy()))
+            ax.imshow(_to_hwc_uint8(item[TOP_IMAGE_KEY].numpy()))
             ax.set_xticks([])
             ax.set_yticks([])
             if col == 0:
@@ -53,14 +56,13 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
 
 
 def _workspace_from_dataset(ds) -> Workspace:
-    from datasets_gen.generate import read_generation_record
-    from lerobot_eam.envs.configuration import PandaGraspConfig
+    from lerobot_eam.envs.configuration import recorded_env_config
 
-    record = read_generation_record(Path(ds.root))
-    if record is None:
-        shape = ds.meta.features["observation.images.top"]["shape"]
+    env = recorded_env_config(ds.root)
+    if env is None:
+        shape = ds.meta.features[TOP_IMAGE_KEY]["shape"]
         return Workspace(height_px=shape[0], width_px=shape[1])
-    return PandaGraspConfig.from_dict(record["identity"]["env"]).workspace
+    return env.workspace
 
 
 def save_map_overlay(

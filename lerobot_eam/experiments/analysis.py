@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from lerobot_eam.backbones.equivariance import disk_mask, rotate_bilinear
-from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.configuration import HOME_CAMERA, PandaGraspConfig
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.plan import SCENE_SEED, ExperimentPaths, Unit, unit_inputs
 from lerobot_eam.experiments.specs import EquivarianceSpec
@@ -54,7 +54,7 @@ def home_scenes(env: PandaGraspConfig, seeds: list[int]) -> tuple[np.ndarray, np
         images, targets = [], []
         for s in seeds:
             obs, info = sim.reset(seed=int(s))
-            images.append(obs["pixels"]["top_home"])
+            images.append(obs["pixels"][HOME_CAMERA])
             targets.append(np.asarray(info["target_pose"], dtype=np.float64))
     finally:
         sim.close()

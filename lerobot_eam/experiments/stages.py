@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from datasets_gen.generate import GenerationConfig, generate, read_generation_record
-from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.configuration import HOME_IMAGE_KEY, PandaGraspConfig
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.plan import ExperimentPaths, TrainPlan, Unit, eval_seed
 from lerobot_eam.experiments.specs import ModelSpec, TestSpec
@@ -109,7 +109,7 @@ def eval_env(model: ModelSpec, env: PandaGraspConfig, checkpoint: Path) -> Panda
     if model.policy != "eam":
         return env
     cfg = read_json(checkpoint / "config.json") or {}
-    if cfg.get("image_key", "observation.images.top_home") == "observation.images.top_home":
+    if cfg.get("image_key", HOME_IMAGE_KEY) == HOME_IMAGE_KEY:
         return dataclasses.replace(env, live_camera=False)
     return env
 
