@@ -5,10 +5,39 @@ Importing the package registers the gym id ``lerobot_eam/PandaGrasp-v0``, the Le
 ``lerobot_policy_eam`` distribution).
 """
 
+import logging
 import os
 
 # Headless rendering; must be set before mujoco is first imported anywhere in the process.
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+class _TorchcodecFallbackFilter(logging.Filter):
+    """Shortens LeRobot's torchcodec fallback warning (~80 lines of FFmpeg load tracebacks) to one line.
+
+    Where torchcodec is installed without loadable FFmpeg libraries, LeRobot logs every load attempt
+    with its traceback each time it picks a default video backend, then decodes with pyav, which
+    works. Those tracebacks made every log look like a crash; real errors are unaffected. The
+    line is logged once per process.
+    """
+
+    shown = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if "'torchcodec' is installed but cannot be loaded" in str(record.msg):
+            if self.shown:
+                return False
+            self.shown = True
+            record.msg = (
+                "torchcodec cannot be loaded (no usable FFmpeg shared libraries): LeRobot decodes "
+                "videos with pyav. `python -c 'import torchcodec'` shows why."
+            )
+            record.args = ()
+            record.levelno, record.levelname = logging.INFO, "INFO"
+        return True
+
+
+logging.getLogger("lerobot.utils.import_utils").addFilter(_TorchcodecFallbackFilter())
 
 from gymnasium.envs.registration import register, registry  # noqa: E402
 

@@ -13,6 +13,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.errors import reported_by_cli
 
 
 @EnvConfig.register_subclass("eam_panda")
@@ -32,7 +33,8 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        PandaGraspConfig.__post_init__(self)
+        with reported_by_cli("env"):  # the message, not draccus' "Couldn't instantiate", ends the CLI output
+            PandaGraspConfig.__post_init__(self)
         n = self.image_size
         cams = self.camera_names
         self.features = {

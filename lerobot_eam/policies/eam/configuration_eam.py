@@ -9,6 +9,7 @@ from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_eam.envs.configuration import GraspSchedule
+from lerobot_eam.errors import reported_by_cli
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
 BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
@@ -99,6 +100,10 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        with reported_by_cli():  # the message, not draccus' "Couldn't instantiate", ends the CLI output
+            self._check_values()
+
+    def _check_values(self) -> None:
         from lerobot_eam.backbones import from_name
         from lerobot_eam.backbones.layers import PADDING_MODES
 
