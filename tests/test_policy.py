@@ -8,6 +8,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.envs.configuration import GraspSchedule
 from lerobot_eam.envs.schedule import schedule_action
+from lerobot_eam.errors import InvalidConfigError
 from lerobot_eam.maps import eam_loss, make_target_maps
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy, prior_logit
@@ -30,7 +31,7 @@ def make_config(size=64, **kw):
 
 
 def scene_batch(b=2, size=64, seed=0):
-    """Grey images with a red 3x8-px bar; its centre is the label."""
+    """Grey images with a red 3x8-px bar; its centre is the label, held by the first-phase action."""
     g = torch.Generator().manual_seed(seed)
     imgs = torch.full((b, 3, size, size), 0.55)
     labels = []
@@ -42,9 +43,9 @@ def scene_batch(b=2, size=64, seed=0):
         c = int(torch.randint(4, size - 4, (1,), generator=g))
         imgs[i, :, r - 4 : r + 4, c - 1 : c + 2] = torch.tensor([0.9, 0.1, 0.1])[:, None, None]
         x, y = ws.pixel_to_world(r - 0.5, float(c))
-        labels.append([x, y, 0.02, 0.0])
+        labels.append(schedule_action(GraspSchedule(), 0, np.array([x, y, 0.02, 0.0])))
     return {IMG: imgs, "observation.images.top": imgs.clone(), "observation.state": torch.zeros(b, 5),
-            "grasp_target": torch.tensor(labels, dtype=torch.float32)}
+            "action": torch.tensor(np.stack(labels), dtype=torch.float32)}
 
 
 @pytest.mark.parametrize("backbone", ["unet", "C8", "D4"])
@@ -70,7 +71,7 @@ def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
             policy = EAMPolicy(make_config(backbone=backbone, head_init=init))
             with torch.no_grad():
                 losses[init, seed] = float(policy.forward(batch)[0])
-    target = make_target_maps(policy.workspace, batch["grasp_target"][:, :2])
+    target = make_target_maps(policy.workspace, batch["action"][:, :2])
     flat = float(eam_loss(torch.full_like(target, prior_logit(policy.workspace, "gradient", "l1_mse")), target))
     for seed in range(4):
         assert losses["prior", seed] == pytest.approx(flat, rel=0.02)
@@ -155,16 +156,30 @@ def test_save_and_reload_give_identical_actions(tmp_path, backbone):
         torch.testing.assert_close(policy.select_action(batch), reloaded.select_action(batch), rtol=0, atol=0)
 
 
-def test_eval_uses_the_exported_network_with_the_same_output():
+def test_eval_uses_the_exported_network_with_the_same_output_outside_the_module_tree():
     policy = EAMPolicy(make_config(backbone="C8"))
+    keys, n_params = set(policy.state_dict()), len(list(policy.parameters()))
     x = scene_batch()[IMG]
     policy.eval()
     exported = policy.predict_map(x)
-    assert policy._exported is not None
+    assert policy.exported_backbone() is policy.exported_backbone()  # built once per set of weights
     reference = policy.backbone.eval()(x)
     torch.testing.assert_close(exported, reference, rtol=1e-5, atol=1e-5)
-    policy.train()
-    assert policy._exported is None
+    # LeRobot saves state_dict() and optimises parameters(): the copy is in neither.
+    assert set(policy.state_dict()) == keys and len(list(policy.parameters())) == n_params
+
+
+def test_the_exported_copy_follows_weight_changes_made_in_eval_mode():
+    policy = EAMPolicy(make_config(backbone="C8")).eval()
+    x = scene_batch()[IMG]
+    before = policy.predict_map(x)
+    other = EAMPolicy(make_config(backbone="C8", head_init="default"))
+    policy.load_state_dict(other.state_dict())
+    torch.testing.assert_close(policy.predict_map(x), other.eval().predict_map(x), rtol=0, atol=0)
+    with torch.no_grad():
+        next(policy.backbone.parameters()).mul_(2.0)  # an in-place edit, as an optimizer step makes
+    torch.testing.assert_close(policy.predict_map(x), policy.backbone(x), rtol=1e-5, atol=1e-5)
+    assert not torch.equal(before, policy.predict_map(x))
 
 
 def test_bad_images_raise_clear_errors():
@@ -177,10 +192,40 @@ def test_bad_images_raise_clear_errors():
     bad[0, 0, 3, 3] = float("nan")
     with pytest.raises(ValueError, match="NaN"):
         policy.predict_map(bad)
-    with pytest.raises(KeyError, match="grasp_target"):
+    with pytest.raises(KeyError, match="'action'.*--policy.label_key=action"):
         b = scene_batch()
-        del b["grasp_target"]
+        del b["action"]
         policy.forward(b)
+
+
+def test_uint8_images_are_read_as_value_over_255_and_other_scales_are_rejected():
+    policy = EAMPolicy(make_config()).eval()
+    batch = scene_batch()
+    as_uint8 = (batch[IMG] * 255).round().to(torch.uint8)
+    torch.testing.assert_close(policy.predict_map(as_uint8), policy.predict_map(as_uint8.float() / 255), rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"must be float in \[0, 1\].*values in \[26, 230\].*divide a 0..255 image by 255"):
+        policy.select_action({**batch, IMG: as_uint8.float()})
+    with pytest.raises(ValueError, match=r"float in \[0, 1\] or uint8.*torch.int64"):
+        policy.select_action({**batch, IMG: as_uint8.long()})
+    with pytest.raises(ValueError, match=r"values in \[-0.4, 0.4\]"):
+        policy.select_action({**batch, IMG: batch[IMG] - 0.5})
+
+
+def test_a_missing_image_key_names_the_expected_and_the_present_keys():
+    policy = EAMPolicy(make_config()).eval()
+    batch = scene_batch()
+    del batch[IMG]
+    with pytest.raises(KeyError, match=r"'observation.images.top_home'.*\['action', 'observation.images.top', 'observation.state'\]"):
+        policy.select_action(batch)
+
+
+def test_replan_once_refuses_another_batch_size_without_reset():
+    policy = EAMPolicy(make_config()).eval()
+    policy.select_action(scene_batch(b=1))
+    with pytest.raises(ValueError, match="batch of 3 observations.*decoded for 1.*reset"):
+        policy.select_action(scene_batch(b=3))
+    policy.reset()
+    assert policy.select_action(scene_batch(b=3)).shape == (3, 5)
 
 
 @pytest.mark.parametrize(
@@ -195,8 +240,13 @@ def test_bad_images_raise_clear_errors():
     ],
 )
 def test_bad_config_values_raise(kwargs, match):
-    with pytest.raises(ValueError, match=match):
+    # InvalidConfigError: the error type LeRobot's CLI prints as the last line (tests/test_cli_errors.py).
+    with pytest.raises(InvalidConfigError, match=match):
         make_config(**kwargs)
+
+
+def test_configs_saved_with_the_old_label_key_read_the_label_from_action():
+    assert make_config(label_key="grasp_target").label_key == "action"
 
 
 def test_config_validates_dataset_features():
@@ -213,13 +263,20 @@ def test_config_validates_dataset_features():
         cfg.validate_features()
 
 
-def test_preprocessor_carries_the_label_through():
+def test_preprocessor_carries_the_label_through_also_when_reloaded(tmp_path):
+    # lerobot-train --resume=true rebuilds the pre-processor from its saved JSON: the label (in
+    # `action`) must survive that pipeline as it survives the one training started with.
+    from lerobot.processor import PolicyProcessorPipeline
+
     cfg = make_config()
     pre, post = make_eam_pre_post_processors(cfg)
+    pre.save_pretrained(tmp_path)
+    reloaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename=f"{pre.name}.json")
     batch = scene_batch()
-    out = pre(batch)
-    torch.testing.assert_close(out["grasp_target"], batch["grasp_target"])
-    torch.testing.assert_close(out[IMG], batch[IMG])  # identity normalization
+    for pipeline in (pre, reloaded):
+        out = pipeline(batch)
+        torch.testing.assert_close(out["action"], batch["action"])
+        torch.testing.assert_close(out[IMG], batch[IMG])  # identity normalization
     act = torch.tensor([[0.5, 0.0, 0.1, 0.0, 1.0]])
     torch.testing.assert_close(post(act), act)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
@@ -17,6 +18,9 @@ MAP_TYPES = ("gradient", "one_hot")
 LOSSES = ("l1_mse", "softmax_ce")
 REPLAN_MODES = ("once", "every_step")
 HEAD_INITS = ("prior", "default")
+LEGACY_LABEL_KEY = "grasp_target"
+
+logger = logging.getLogger(__name__)
 
 
 @PreTrainedConfig.register_subclass("eam")
@@ -31,9 +35,9 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
 
     Training frames: EAM learns the map from the *unoccluded* view, as in the thesis. The default
     ``image_key`` is ``observation.images.top_home``, the reset-time top image the env repeats in
-    every frame, and the label ``label_key`` (``grasp_target``) is constant over an episode, so
-    every frame LeRobot samples is a valid (home image, grasp point) pair and all episodes, having
-    the same length, weigh the same. (With the live ``top`` image later frames would show the arm
+    every frame, and the label, the grasp x, y held by every ``action`` frame of a demonstration, is
+    constant over an episode, so every frame LeRobot samples is a valid (home image, grasp point)
+    pair and all episodes, having the same length, weigh the same. (With the live ``top`` image later frames would show the arm
     over the object.)
 
     Args:
@@ -53,6 +57,11 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             learnt a peak after 400 steps (RESULTS.md, sample sizes).
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"l1_mse"`` (thesis Eq. 7.7) or ``"softmax_ce"`` (image-wide softmax, Transporter).
+        label_key: batch key whose ``[..., :2]`` is the grasp (x, y), base frame, m. ``"action"``
+            (default): the expert's schedule moves only z and the gripper, so every action frame
+            holds the grasp x, y, and LeRobot's pre-processor keeps ``action`` (also when it is
+            reloaded by ``--resume=true``). ``"grasp_target"`` (configs saved before) reads the
+            same values from ``action``.
         workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1.
         subpixel: refine the argmax to sub-pixel precision when decoding.
         replan: ``"once"`` (decode on the first frame after ``reset()``, the thesis' protocol) or
@@ -83,7 +92,7 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     map_type: str = "gradient"
     loss: str = "l1_mse"
     image_key: str = "observation.images.top_home"
-    label_key: str = "grasp_target"
+    label_key: str = ACTION
 
     subpixel: bool = False
     replan: str = "once"
@@ -106,6 +115,13 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     def _check_values(self) -> None:
         from lerobot_eam.backbones import from_name
         from lerobot_eam.backbones.layers import PADDING_MODES
+
+        if self.label_key == LEGACY_LABEL_KEY:
+            # The dataset feature is dropped by LeRobot's batch converter; `action` holds the same x, y.
+            logger.info("policy.label_key=%r: reading the same grasp x, y from 'action'", LEGACY_LABEL_KEY)
+            self.label_key = ACTION
+        if self.label_key == ACTION and self.normalization_mapping.get("ACTION") != NormalizationMode.IDENTITY:
+            raise ValueError("policy.normalization_mapping ACTION must be IDENTITY: the grasp label is read from action, in metres")
 
         if self.backbone != "unet":
             try:

@@ -55,7 +55,10 @@ class EAMPolicy(PreTrainedPolicy):
         if config.head_init == "prior":
             self.backbone.init_head(bias=prior_logit(self.workspace, config.map_type, config.loss))
         self.schedule = config.schedule.scaled_to_fps(config.fps)
-        self._exported: nn.Module | None = None
+        # The eval-time plain-conv copy of the backbone, in a dict so that nn.Module does not
+        # register it: it must never enter state_dict() / parameters() (save_pretrained would write
+        # it and from_pretrained refuse the file). Keyed by a fingerprint of the weights.
+        self._export_cache: dict[tuple, nn.Module] = {}
         self._overlays_written = 0
         self.reset()
 
@@ -82,26 +85,35 @@ class EAMPolicy(PreTrainedPolicy):
         self.last_map: Tensor | None = None
 
     def train(self, mode: bool = True):
-        self._exported = None  # weights may change: rebuild the plain-conv copy when next needed
+        self._export_cache.clear()  # weights will change: rebuild the plain-conv copy when next needed
         return super().train(mode)
 
-    def load_state_dict(self, *args, **kwargs):
-        self._exported = None
-        return super().load_state_dict(*args, **kwargs)
+    def exported_backbone(self) -> nn.Module:
+        """The backbone as plain convs (what eval runs), rebuilt whenever a weight or buffer changed.
+
+        The fingerprint covers in-place updates (optimizer steps, ``load_state_dict``: the tensors'
+        version counters) and ``.to()`` (storage, device, dtype), so the copy never goes stale.
+        """
+        tensors = [*self.backbone.parameters(), *self.backbone.buffers()]
+        key = tuple((t.data_ptr(), t._version, t.device, t.dtype) for t in tensors)
+        if key not in self._export_cache:
+            self._export_cache.clear()
+            self._export_cache[key] = self.backbone.export().eval()
+        return self._export_cache[key]
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         key = self.config.label_key
         if key not in batch:
             raise KeyError(
-                f"training batch has no {key!r} (the grasp label); found {sorted(batch)}. Datasets from "
-                "`python -m datasets_gen` have it and the EAM pre-processor carries it through, but with "
-                "`lerobot-train --resume=true` LeRobot reloads the pre-processor with its default batch "
-                "converter, which drops it: start a fresh training run instead (known limitation)"
+                f"training batch has no {key!r} (the grasp label: its [..., :2] is the grasp x, y in the base "
+                f"frame, m); found {sorted(batch)}. LeRobot's pre-processor keeps only observation.*, action and "
+                "its metadata keys, so use --policy.label_key=action (the default: every action frame of a "
+                "datasets_gen demonstration holds the grasp x, y)"
             )
         label_xy = batch[key][..., :2].to(torch.float32)
-        if label_xy.ndim == 3:  # (B, T, 4) if a delta window was requested
+        if label_xy.ndim == 3:  # (B, T, D) if a delta window was requested
             label_xy = label_xy[:, 0]
-        logits = self.predict_map(batch[self.config.image_key])
+        logits = self.predict_map(self._image(batch))
         target = make_target_maps(self.workspace, label_xy, kind=self.config.map_type).to(logits)
         loss = eam_loss(logits, target, kind=self.config.loss)
         with torch.no_grad():
@@ -110,7 +122,18 @@ class EAMPolicy(PreTrainedPolicy):
         return loss, {"decode_error_mm": float(err.mean() * 1000), "within_1cm": float((err < 0.01).float().mean())}
 
     def predict_map(self, images: Tensor) -> Tensor:
-        """(B, 3, H, W) float images in [0, 1] -> (B, 1, H, W) map logits; clear errors on bad input."""
+        """(B, 3, H, W) images -> (B, 1, H, W) map logits; clear errors on bad input.
+
+        Images are float in [0, 1] (what LeRobot's dataset and ``preprocess_observation`` give), or
+        uint8, converted by LeRobot's own rule ``/ 255``. Other integer dtypes and float values
+        outside [0, 1] (e.g. a 0..255 float image) are rejected: scaled wrongly they would silently
+        give another grasp point.
+        """
+        key = self.config.image_key
+        if images.dtype == torch.uint8:
+            images = images.to(torch.float32) / 255
+        elif not images.is_floating_point():
+            raise ValueError(f"{key} must be float in [0, 1] or uint8 (read as / 255), got dtype {images.dtype}")
         if images.ndim == 3:
             images = images.unsqueeze(0)
         if images.ndim != 4 or images.shape[1] != 3:
@@ -123,21 +146,24 @@ class EAMPolicy(PreTrainedPolicy):
             )
         if not torch.isfinite(images).all():
             raise ValueError(f"{self.config.image_key} contains NaN or inf")
-        net = self.backbone
-        if not self.training:
-            if self._exported is None:
-                self._exported = self.backbone.export().eval()
-            net = self._exported
+        lo, hi = float(images.min()), float(images.max())
+        if lo < 0 or hi > 1:
+            raise ValueError(
+                f"{key} must be float in [0, 1] (or uint8), got values in [{lo:g}, {hi:g}]; divide a 0..255 "
+                "image by 255 (LeRobot's preprocess_observation does this for env images)"
+            )
+        net = self.backbone if self.training else self.exported_backbone()
         return net(images.to(torch.float32))
 
     @torch.no_grad()
     def decode(self, batch: dict[str, Tensor]) -> Tensor:
         """Grasp points (B, 2) [x, y] in the base frame, metres, from the batch's top image."""
-        logits = self.predict_map(batch[self.config.image_key])
+        images = self._image(batch)
+        logits = self.predict_map(images)
         self.last_map = logits
         xy = decode_map(self.workspace, logits, subpixel=self.config.subpixel)
         if self.config.overlay_dir:
-            self._write_overlays(batch[self.config.image_key], logits, xy)
+            self._write_overlays(images, logits, xy)
         return xy.to(torch.float32)
 
     @torch.no_grad()
@@ -159,9 +185,27 @@ class EAMPolicy(PreTrainedPolicy):
         state = batch.get("observation.state")
         if state is not None and state.shape[-1] != 5:
             raise ValueError(f"observation.state must be the 5-D TCP state, got {tuple(state.shape)}")
+        if self._grasp_xy is not None and self.config.replan == "once":
+            images = self._image(batch)
+            n = images.shape[0] if images.ndim == 4 else 1
+            if n != self._grasp_xy.shape[0]:
+                raise ValueError(
+                    f"select_action got a batch of {n} observations, but this episode's grasps were decoded "
+                    f"for {self._grasp_xy.shape[0]} (replan=once): call policy.reset() at the start of every "
+                    "episode, before the first select_action of a new batch"
+                )
         if self._grasp_xy is None or self.config.replan == "every_step":
             self._grasp_xy = self.decode(batch)
         return self._grasp_xy
+
+    def _image(self, batch: dict[str, Tensor]) -> Tensor:
+        key = self.config.image_key
+        if key not in batch:
+            raise KeyError(
+                f"EAM reads the top image {key!r}, which the batch lacks; it has {sorted(batch)}. Pass that "
+                "observation, or set --policy.image_key to the key holding the top-down workspace image"
+            )
+        return batch[key]
 
     def _actions_at(self, step: int, xy: Tensor) -> Tensor:
         out = []
