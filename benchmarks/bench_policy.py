@@ -48,10 +48,11 @@ def train_step(policy: EAMPolicy, opt, batch) -> float:
 
 
 def prepare_eval(policy: EAMPolicy, exported: bool) -> None:
-    policy.eval()  # clears the cached export
+    policy.eval()
+    policy.__dict__.pop("exported_backbone", None)  # undo the override below: back to the cached export
     if not exported:
         # The training copy: group filters expanded on every call (what eval would cost without export()).
-        policy._exported = policy.backbone
+        policy.exported_backbone = lambda: policy.backbone
 
 
 def select_latency(policy: EAMPolicy, obs) -> float:
@@ -78,7 +79,7 @@ def main() -> None:
     policies = {bb: make_policy(bb) for bb in ("unet", "C4", "D4", "C8")}
     opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
     g = torch.Generator().manual_seed(0)
-    batch = {IMG: torch.rand(16, 3, 64, 64, generator=g), "grasp_target": torch.tensor([[0.5, 0.0, 0.02, 0.0]] * 16)}
+    batch = {IMG: torch.rand(16, 3, 64, 64, generator=g), "action": torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
     obs = {IMG: torch.rand(1, 3, 64, 64, generator=g), "observation.state": torch.zeros(1, 5)}
     train_t = {bb: [] for bb in policies}
     lat_t = {name: [] for name, *_ in configs}

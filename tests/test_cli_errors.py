@@ -1,0 +1,45 @@
+"""Bad --policy.* / --env.* values: LeRobot's commands end with this package's own message."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_eam.envs.lerobot_env import EamPandaEnvConfig
+from lerobot_eam.errors import InvalidConfigError
+
+BIN = Path(sys.executable).parent
+
+
+def _fail(cmd: str, *args: str) -> list[str]:
+    """Run a LeRobot command that must fail; its output lines (stdout then stderr)."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+    proc = subprocess.run([str(BIN / cmd), *args], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode != 0
+    return (proc.stdout + proc.stderr).strip().splitlines()
+
+
+def test_a_bad_policy_value_in_lerobot_train_ends_with_its_message_and_no_codec_noise():
+    lines = _fail("lerobot-train", "--policy.type=eam", "--policy.loss=foo", "--dataset.repo_id=x/y")
+    assert "policy.loss must be one of ('l1_mse', 'softmax_ce'), got 'foo'" in lines[-1]
+    assert "Couldn't instantiate" not in "\n".join(lines)
+    # LeRobot's torchcodec fallback (FFmpeg load tracebacks) is at most one line, and no traceback.
+    assert sum("torchcodec" in line for line in lines) <= 1
+    assert not any("Traceback" in line or "libtorchcodec" in line for line in lines)
+
+
+def test_a_bad_env_value_in_lerobot_eval_ends_with_its_message():
+    # The env is parsed before the policy is loaded, so the (missing) checkpoint is never read.
+    lines = _fail("lerobot-eval", "--policy.path=/nonexistent", "--env.type=eam_panda", "--env.object=sphere")
+    assert lines[-1] == "error: env: object must be one of ('cube', 'rect'), got 'sphere'"
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [({"object": "sphere"}, "env: object must be one of"), ({"distractors": -1}, r"env: distractors must be an integer in \[0, 8\]")],
+)
+def test_the_lerobot_env_config_raises_the_error_type_the_cli_reports(kwargs, match):
+    with pytest.raises(InvalidConfigError, match=match):
+        EamPandaEnvConfig(**kwargs)
