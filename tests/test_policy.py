@@ -180,6 +180,9 @@ def test_the_exported_copy_follows_weight_changes_made_in_eval_mode():
         next(policy.backbone.parameters()).mul_(2.0)  # an in-place edit, as an optimizer step makes
     torch.testing.assert_close(policy.predict_map(x), policy.backbone(x), rtol=1e-5, atol=1e-5)
     assert not torch.equal(before, policy.predict_map(x))
+    policy.to(torch.float64)  # .to() gives new tensors: the copy follows
+    assert policy.predict_map(x).dtype == torch.float64
+    torch.testing.assert_close(policy.predict_map(x), policy.backbone(x.double()), rtol=1e-9, atol=1e-9)
 
 
 def test_bad_images_raise_clear_errors():

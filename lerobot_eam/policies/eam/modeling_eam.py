@@ -153,7 +153,8 @@ class EAMPolicy(PreTrainedPolicy):
                 "image by 255 (LeRobot's preprocess_observation does this for env images)"
             )
         net = self.backbone if self.training else self.exported_backbone()
-        return net(images.to(torch.float32))
+        weight = next(self.backbone.parameters())
+        return net(images.to(device=weight.device, dtype=weight.dtype))
 
     @torch.no_grad()
     def decode(self, batch: dict[str, Tensor]) -> Tensor:
