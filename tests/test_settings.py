@@ -6,6 +6,7 @@ through that call with a dataset written by ``datasets_gen`` (generation record 
 
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +14,8 @@ import torch
 from lerobot.datasets.dataset_tools import merge_datasets
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies.factory import make_policy
+from lerobot.utils.constants import ACTION
 
-from datasets_gen.generate import GENERATION_FILE as WRITTEN_RECORD
 from datasets_gen.generate import GenerationConfig, generate
 from lerobot_eam.envs.configuration import (
     GENERATION_FILE,
@@ -38,7 +39,7 @@ def dataset(tmp_path_factory):
 
 def _train_step(policy, ds) -> float:
     """One optimiser step on two frames of ``ds``; returns the loss."""
-    batch = {k: torch.stack([ds[i][k] for i in (0, 1)]) for k in (HOME_IMAGE_KEY, "grasp_target")}
+    batch = {k: torch.stack([ds[i][k] for i in (0, 1)]) for k in (HOME_IMAGE_KEY, ACTION)}
     optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
     loss, _ = policy.forward(batch)
     loss.backward()
@@ -47,7 +48,7 @@ def _train_step(policy, ds) -> float:
 
 
 def test_the_record_datasets_gen_writes_is_the_one_the_policy_reads(dataset):
-    assert WRITTEN_RECORD == GENERATION_FILE
+    assert (Path(dataset.root) / GENERATION_FILE).is_file()  # datasets_gen writes the record where the policy reads it
     env = recorded_env_config(dataset.root)
     assert env == PandaGraspConfig(object="rect")
 
