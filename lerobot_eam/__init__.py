@@ -41,10 +41,12 @@ logging.getLogger("lerobot.utils.import_utils").addFilter(_TorchcodecFallbackFil
 
 from gymnasium.envs.registration import register, registry  # noqa: E402
 
+from lerobot_eam.envs.configuration import PandaGraspConfig  # noqa: E402
+
 GYM_ID = "lerobot_eam/PandaGrasp-v0"
 
 if GYM_ID not in registry:
-    register(id=GYM_ID, entry_point="lerobot_eam.envs.panda_grasp:PandaGraspEnv", max_episode_steps=45)
+    register(id=GYM_ID, entry_point="lerobot_eam.envs.panda_grasp:PandaGraspEnv", max_episode_steps=PandaGraspConfig().episode_length)
 
 from lerobot_eam.envs import lerobot_env  # noqa: E402,F401  (registers env type `eam_panda`)
 from lerobot_eam.policies.eam import configuration_eam  # noqa: E402,F401  (registers policy type `eam`)
