@@ -231,7 +231,8 @@ class _GroupConvBase(EquivariantModule):
 
     def expanded_bias(self) -> torch.Tensor | None:
         # One bias per field, shared by its |G| channels: a per-channel bias would break equivariance.
-        return None if self.bias is None else self.bias.repeat_interleave(self.group.order)
+        # expand (backward: a sum) rather than repeat_interleave (backward: an index_add).
+        return None if self.bias is None else self.bias[:, None].expand(-1, self.group.order).reshape(-1)
 
     def expanded_weight(self) -> torch.Tensor:
         raise NotImplementedError
@@ -357,10 +358,19 @@ class GroupConv(_GroupConvBase):
         g, k = self.group, self.kernel_size
         table = g.left_inverse_table.to(self.weight.device)  # table[h, h'] = index(h^-1 h')
         if self.basis == "free":
+            # Each table[h] is a permutation, so every weight entry is gathered once per h.
             w = torch.stack([g.transform_image(self.weight[:, :, table[h]], h) for h in range(g.order)], dim=1)
-        else:
-            w = torch.einsum("oihgj,hjpq->ohigpq", self.weight[:, :, table], self.filter_basis)
-        return w.reshape(self.out_fields * g.order, self.in_fields * g.order, k, k)
+            return w.reshape(self.out_fields * g.order, self.in_fields * g.order, k, k)
+        # Steer first, permute second: f[o, i, g', h] is slice g' of the base filter steered by h,
+        # and the output filter (o, h) <- (i, h') is f[o, i, table[h, h'], h]. Gathering the weight by
+        # the whole table instead (each entry |G| times) makes its backward an index_put with
+        # duplicate indices, which multi-threaded CPU torch accumulates by atomic adds in a
+        # run-dependent order: same seed, different weights. Here the gather reads every entry of
+        # f exactly once, so its backward adds each gradient to zero and is bitwise reproducible.
+        f = torch.einsum("oigj,hjpq->oighpq", self.weight, self.filter_basis)
+        steer = torch.arange(g.order, device=table.device)[:, None]
+        w = f[:, :, table, steer]  # (o, i, h, h', k, k)
+        return w.transpose(1, 2).reshape(self.out_fields * g.order, self.in_fields * g.order, k, k)
 
     def extra_repr(self) -> str:
         return f"{self.in_fields}x{self.group.name} -> {self.out_fields}x{self.group.name}, k={self.kernel_size}, basis={self.basis}"
