@@ -6,6 +6,10 @@ For unet, C4, D4, C8 (training copy) and C8 exported (plain convs, what eval run
 median training step (batch 16, 64x64, forward + backward + Adam) and median ``select_action``
 latency (batch 1, decode included), timed round-robin in one run (the machine has slow phases of
 minutes, so each round times every config once), with ratios to unet.
+
+``--old-c8-expansion`` adds a row "C8, old expansion": C8 with the steerable weight expansion used
+before issue 11 (the base weight gathered by the whole Cayley table, whose backward accumulates
+duplicate indices in a thread-dependent order), to time the reproducible expansion against it.
 """
 
 from __future__ import annotations
@@ -14,13 +18,14 @@ import argparse
 import os
 import platform
 import time
+import types
 
 import numpy as np
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 import lerobot_eam  # noqa: F401
-from lerobot_eam.backbones import count_parameters
+from lerobot_eam.backbones import GroupConv, count_parameters
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
 
@@ -35,6 +40,21 @@ def make_policy(backbone: str) -> EAMPolicy:
         output_features={"action": PolicyFeature(FeatureType.ACTION, (5,))},
     )
     return EAMPolicy(cfg)
+
+
+def _duplicate_index_expansion(self: GroupConv) -> torch.Tensor:
+    g, k = self.group, self.kernel_size
+    table = g.left_inverse_table.to(self.weight.device)
+    w = torch.einsum("oihgj,hjpq->ohigpq", self.weight[:, :, table], self.filter_basis)
+    return w.reshape(self.out_fields * g.order, self.in_fields * g.order, k, k)
+
+
+def use_old_expansion(policy: EAMPolicy) -> EAMPolicy:
+    """Give every steerable GroupConv of ``policy`` the pre-issue-11 (non-reproducible) weight expansion."""
+    for m in policy.backbone.modules():
+        if isinstance(m, GroupConv) and m.basis == "steerable":
+            m.expanded_weight = types.MethodType(_duplicate_index_expansion, m)
+    return policy
 
 
 def train_step(policy: EAMPolicy, opt, batch) -> float:
@@ -65,9 +85,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--latency-calls", type=int, default=20, help="select_action calls per round and config")
+    ap.add_argument("--old-c8-expansion", action="store_true", help="also time C8 with the pre-issue-11 expansion")
     args = ap.parse_args()
     torch.manual_seed(0)
-    # (row name, backbone, eval through export(), report the training step on this row)
+    # (row name, policy key, eval through export(), report the training step on this row)
     configs = [
         ("unet", "unet", True, True),
         ("C4", "C4", False, True),
@@ -76,6 +97,9 @@ def main() -> None:
         ("C8 exported", "C8", True, False),
     ]
     policies = {bb: make_policy(bb) for bb in ("unet", "C4", "D4", "C8")}
+    if args.old_c8_expansion:
+        configs.insert(4, ("C8, old expansion", "C8 old", False, True))
+        policies["C8 old"] = use_old_expansion(make_policy("C8"))
     opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
     g = torch.Generator().manual_seed(0)
     batch = {IMG: torch.rand(16, 3, 64, 64, generator=g), "grasp_target": torch.tensor([[0.5, 0.0, 0.02, 0.0]] * 16)}
@@ -110,6 +134,11 @@ def main() -> None:
         tr_ratio = f"{tr / med_train['unet']:.2f}" if train_row else ""
         print(f"| {name} | {p.backbone.channels[0] if hasattr(p.backbone, 'channels') else ''} | {params:,} | {exp_params:,} | "
               f"{tr_cell} | {tr_ratio} | {lat * 1000:.1f} | {lat / med_lat['unet']:.2f} |")
+    if args.old_c8_expansion:
+        # Both are timed back to back in every round: the per-round ratio cancels the slow phases.
+        paired = np.median(np.array(train_t["C8"]) / np.array(train_t["C8 old"]))
+        print(f"C8 train step, reproducible / old expansion: {med_train['C8'] / med_train['C8 old']:.3f} "
+              f"(ratio of medians), {paired:.3f} (median of per-round ratios)")
 
 
 if __name__ == "__main__":
