@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from .workspace import Workspace
 
 MapKind = Literal["gradient", "one_hot"]
-LossKind = Literal["l1_mse", "softmax_ce"]
+LossKind = Literal["l1_mse", "peak_l1_mse", "softmax_ce"]
 
 PEAK_VALUE = 1.0
 NEIGHBOUR_VALUE = 0.75
@@ -142,6 +142,12 @@ def eam_loss(
       keeps predictions in (0, 1), the range of the targets, while the backbone stays a raw-logit
       model shared with ``"softmax_ce"`` (argmax decoding is unaffected: sigmoid is monotone).
       ``activation="identity"`` regresses the raw output instead.
+    * ``"peak_l1_mse"``: the same per-pixel ``|p - t| + (p - t)^2``, averaged separately over the
+      peak block (pixels whose target exceeds :data:`FAR_SCALE`: the target pixel and its
+      neighbours; the one pixel of a one-hot map) and over the rest of the map, and the two means
+      summed. In ``"l1_mse"`` the 9 peak pixels of a 64 x 64 gradient map carry 9 / 4096 of the
+      loss, so a map can fit the broad ramp and still have its argmax anywhere on a flat top; here
+      the peak weighs as much as the whole ramp.
     * ``"softmax_ce"``: image-wide softmax over all H*W pixels and cross-entropy with the target
       normalised to a distribution; with one-hot targets this is Transporter's loss.
 
@@ -154,7 +160,7 @@ def eam_loss(
     if not torch.isfinite(target).all():
         raise ValueError("target map contains NaN or inf")
     target = target.to(pred_logits.dtype)
-    if kind == "l1_mse":
+    if kind in ("l1_mse", "peak_l1_mse"):
         if activation == "sigmoid":
             p = torch.sigmoid(pred_logits)
         elif activation == "identity":
@@ -162,7 +168,15 @@ def eam_loss(
         else:
             raise ValueError(f"activation must be 'sigmoid' or 'identity', got {activation!r}")
         diff = (p - target).flatten(1)
-        per_sample = diff.abs().mean(1) + diff.pow(2).mean(1)
+        if kind == "l1_mse":
+            per_sample = diff.abs().mean(1) + diff.pow(2).mean(1)
+        else:
+            err = diff.abs() + diff.pow(2)
+            peak = (target.flatten(1) > FAR_SCALE).to(err.dtype)
+            # clamp: a map may have no peak pixel (all-zero target) or nothing else (a 1x1 grid).
+            per_sample = (err * peak).sum(1) / peak.sum(1).clamp(min=1) + (err * (1 - peak)).sum(1) / (
+                1 - peak
+            ).sum(1).clamp(min=1)
     elif kind == "softmax_ce":
         t = target.flatten(1)
         if (t < 0).any():
@@ -172,7 +186,7 @@ def eam_loss(
             raise ValueError("softmax_ce needs target maps with positive total mass")
         per_sample = -(t / mass * F.log_softmax(pred_logits.flatten(1), dim=1)).sum(1)
     else:
-        raise ValueError(f"loss kind must be 'l1_mse' or 'softmax_ce', got {kind!r}")
+        raise ValueError(f"loss kind must be 'l1_mse', 'peak_l1_mse' or 'softmax_ce', got {kind!r}")
     if reduction == "mean":
         return per_sample.mean()
     if reduction == "sum":
