@@ -21,3 +21,16 @@ def cube_env():
     env = PandaGraspEnv(PandaGraspConfig(object="cube"))
     yield env
     env.close()
+
+
+@pytest.fixture(autouse=True)
+def _package_logs_reach_caplog():
+    """CLIs run in-process (``main()``) point the package logger at their terminal and stop its
+    propagation; restore it so later tests' ``caplog`` sees the package's records."""
+    import logging
+
+    yield
+    package = logging.getLogger("lerobot_eam")
+    package.propagate = True
+    for handler in list(package.handlers):
+        package.removeHandler(handler)

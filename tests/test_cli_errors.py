@@ -9,6 +9,7 @@ import pytest
 
 from lerobot_eam.envs.lerobot_env import EamPandaEnvConfig
 from lerobot_eam.errors import InvalidConfigError
+from lerobot_eam.policies.eam.configuration_eam import LOSSES
 
 BIN = Path(sys.executable).parent
 
@@ -23,7 +24,7 @@ def _fail(cmd: str, *args: str) -> list[str]:
 
 def test_a_bad_policy_value_in_lerobot_train_ends_with_its_message_and_no_codec_noise():
     lines = _fail("lerobot-train", "--policy.type=eam", "--policy.loss=foo", "--dataset.repo_id=x/y")
-    assert "policy.loss must be one of ('l1_mse', 'softmax_ce'), got 'foo'" in lines[-1]
+    assert f"policy.loss must be one of {LOSSES}, got 'foo'" in lines[-1]
     assert "Couldn't instantiate" not in "\n".join(lines)
     # LeRobot's torchcodec fallback (FFmpeg load tracebacks) is at most one line, and no traceback.
     assert sum("torchcodec" in line for line in lines) <= 1

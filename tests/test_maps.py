@@ -263,6 +263,32 @@ def test_l1_mse_loss():
     assert per.shape == (2,) and (per > 0).all()
 
 
+def test_peak_l1_mse_weighs_the_peak_block_as_much_as_the_ramp():
+    target = make_target_maps(WS, torch.tensor([[0.5, 0.0]]), "gradient")
+    peak = target > FAR_SCALE
+    assert 1 <= int(peak.sum()) <= 9  # the target pixel and its neighbours
+    # A map that is right everywhere but the peak block (flat there at the ramp's top) ...
+    flat_top = torch.where(peak, torch.full_like(target, FAR_SCALE), target)
+    # ... and one that is right on the peak block but off by the same per-pixel error on the ramp.
+    ramp_off = torch.where(peak, target, target + (target - flat_top).abs().max())
+    l1_flat = eam_loss(flat_top, target, "l1_mse", activation="identity").item()
+    l1_ramp = eam_loss(ramp_off, target, "l1_mse", activation="identity").item()
+    peak_flat = eam_loss(flat_top, target, "peak_l1_mse", activation="identity").item()
+    # l1_mse barely sees a missing peak (9 of 4096 pixels); peak_l1_mse weighs it like the whole ramp.
+    assert l1_flat < 0.01 * l1_ramp
+    err = (target - flat_top)[peak]
+    assert peak_flat == pytest.approx((err.abs() + err.pow(2)).mean().item(), rel=1e-5)
+    assert eam_loss(target.clone(), target, "peak_l1_mse", activation="identity").item() == 0.0
+
+
+def test_peak_l1_mse_leaves_l1_mse_unchanged():
+    target = make_target_maps(WS, torch.tensor([[0.5, 0.0], [0.3, 0.2]]), "gradient")
+    logits = torch.randn(target.shape, generator=torch.Generator().manual_seed(0))
+    diff = (torch.sigmoid(logits) - target).flatten(1)
+    expected = (diff.abs().mean(1) + diff.pow(2).mean(1)).mean()
+    assert torch.equal(eam_loss(logits, target, "l1_mse"), expected)
+
+
 def test_loss_input_errors():
     t = torch.zeros(2, 1, 8, 8)
     with pytest.raises(ValueError, match="same|!="):

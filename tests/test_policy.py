@@ -310,3 +310,31 @@ def test_corrupt_or_mismatched_checkpoints_raise_clear_errors(tmp_path):
         EAMPolicy.from_pretrained(other)
     # the intact one still loads
     EAMPolicy.from_pretrained(tmp_path / "ok")
+
+
+def _corner_batch():
+    """Two labels at opposite workspace corners: whatever a map decodes, the mean error is >= 0.3 m."""
+    batch = scene_batch(b=2)
+    batch["action"][0, :2] = torch.tensor([0.26, 0.24])
+    batch["action"][1, :2] = torch.tensor([0.74, -0.24])
+    return batch
+
+
+def test_saving_a_policy_that_learnt_no_peak_warns_with_the_fix(tmp_path, caplog):
+    policy = EAMPolicy(make_config()).train()
+    policy.forward(_corner_batch())
+    with caplog.at_level("WARNING", logger="lerobot_eam"):
+        policy.save_pretrained(tmp_path / "ckpt")
+    (warning,) = [r for r in caplog.records if r.levelname == "WARNING"]
+    assert "no usable peak" in warning.getMessage() and "--policy.loss=peak_l1_mse" in warning.getMessage()
+    assert EAMPolicy.from_pretrained(tmp_path / "ckpt") is not None  # the warning loses nothing
+
+
+def test_no_peak_warning_counts_only_training_batches(tmp_path, caplog):
+    policy = EAMPolicy(make_config()).eval()
+    with torch.no_grad():
+        policy.forward(_corner_batch())  # e.g. a validation pass: not a training batch
+    with caplog.at_level("WARNING", logger="lerobot_eam"):
+        policy.save_pretrained(tmp_path / "ckpt")
+    assert policy.warn_if_no_peak() is None
+    assert not [r for r in caplog.records if r.levelname == "WARNING"]

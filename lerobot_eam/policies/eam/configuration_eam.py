@@ -25,7 +25,7 @@ logger = logging.getLogger(__name__)
 
 BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
 MAP_TYPES = ("gradient", "one_hot")
-LOSSES = ("l1_mse", "softmax_ce")
+LOSSES = ("l1_mse", "peak_l1_mse", "softmax_ce")
 REPLAN_MODES = ("once", "every_step")
 HEAD_INITS = ("prior", "default")
 LEGACY_LABEL_KEY = "grasp_target"
@@ -63,7 +63,10 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             whose random offset can start the sigmoid map far from the targets; RESULTS.md,
             "Accuracy on sample sizes", reports what that did to G-CNN trainings.
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
-        loss: ``"l1_mse"`` (thesis Eq. 7.7) or ``"softmax_ce"`` (image-wide softmax, Transporter).
+        loss: ``"l1_mse"`` (thesis Eq. 7.7), ``"peak_l1_mse"`` (the same error averaged separately
+            over the target's peak block and the rest, so the peak weighs as much as the broad
+            ramp: :func:`lerobot_eam.maps.eam_loss`) or ``"softmax_ce"`` (image-wide softmax,
+            Transporter).
         label_key: batch key whose ``[..., :2]`` is the grasp (x, y), base frame, m. ``"action"``
             (default): the expert's schedule moves only z and the gripper, so every action frame
             holds the grasp x, y, and LeRobot's pre-processor keeps ``action`` (also when it is

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import logging
 import math
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,14 @@ from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.maps import decode_map, eam_loss, make_target_maps
 
 from .configuration_eam import EAMConfig
+
+logger = logging.getLogger(__name__)
+
+# A training whose mean decode error over its last NO_PEAK_WINDOW_BATCHES batches is above this
+# learnt no usable peak: well above what trainings that lift end at, and beyond the rectangle's
+# grasp region across its short side (RESULTS.md, "Accuracy on sample sizes").
+NO_PEAK_DECODE_ERROR_MM = 20.0
+NO_PEAK_WINDOW_BATCHES = 50
 
 
 def prior_logit(workspace, map_type: str, loss: str) -> float:
@@ -62,9 +72,34 @@ class EAMPolicy(PreTrainedPolicy):
         # it and from_pretrained refuse the file). Keyed by a fingerprint of the weights.
         self._export_cache: dict[tuple, nn.Module] = {}
         self._overlays_written = 0
+        # Decode errors of the latest training batches: LeRobot saves a checkpoint at the last step
+        # (and every save_freq), and that is where a training that learnt no peak is reported.
+        self._recent_decode_errors_mm: deque[float] = deque(maxlen=NO_PEAK_WINDOW_BATCHES)
         self.reset()
 
     # -- LeRobot API -----------------------------------------------------------------------------
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        self.warn_if_no_peak()
+
+    def warn_if_no_peak(self) -> float | None:
+        """Log a warning when the latest training batches decode far from their labels.
+
+        Returns the mean decode error (mm) over the last ``NO_PEAK_WINDOW_BATCHES`` training
+        batches, or None before any training step. Above ``NO_PEAK_DECODE_ERROR_MM`` the map has
+        no usable peak: the policy would grasp at the wrong place.
+        """
+        if not self._recent_decode_errors_mm:
+            return None
+        mean_mm = sum(self._recent_decode_errors_mm) / len(self._recent_decode_errors_mm)
+        if mean_mm > NO_PEAK_DECODE_ERROR_MM:
+            logger.warning(
+                "EAM decode error on the last %d training batches is %.1f mm (> %.0f mm): the action map "
+                "has no usable peak. Train longer, or use --policy.loss=peak_l1_mse (the map's peak weighs "
+                "as much as its broad ramp)", len(self._recent_decode_errors_mm), mean_mm, NO_PEAK_DECODE_ERROR_MM,
+            )
+        return mean_mm
+
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
         # Always strict: LeRobot loads with strict=False, which would silently keep random weights
@@ -121,7 +156,10 @@ class EAMPolicy(PreTrainedPolicy):
         with torch.no_grad():
             decoded = decode_map(self.workspace, logits.detach(), subpixel=self.config.subpixel).to(label_xy)
             err = torch.linalg.vector_norm(decoded - label_xy, dim=-1)
-        return loss, {"decode_error_mm": float(err.mean() * 1000), "within_1cm": float((err < 0.01).float().mean())}
+        decode_error_mm = float(err.mean() * 1000)
+        if self.training:
+            self._recent_decode_errors_mm.append(decode_error_mm)
+        return loss, {"decode_error_mm": decode_error_mm, "within_1cm": float((err < 0.01).float().mean())}
 
     def predict_map(self, images: Tensor) -> Tensor:
         """(B, 3, H, W) images -> (B, 1, H, W) map logits; clear errors on bad input.
