@@ -6,10 +6,12 @@
 #
 #   bash benchmarks/ddp_vs_single.sh DATASET_ROOT REPO_ID OUT [BACKBONE ...]
 #   env: STEPS (400), BATCH (16, the effective batch), NPROC (2), EPISODES (50), OBJECT (rect),
-#        RUNS ("1 $NPROC": the process counts to run, in order)
+#        RUNS ("1 $NPROC": the process counts to run, in order),
+#        SINGLE_THREADS (OMP threads of the single process; default nproc, the same cores as the
+#        N processes with nproc / N threads each)
 #
-# The single process gets every core (OMP threads = nproc); each of the N processes gets
-# nproc / N, so both runs use the same cores.
+# On a machine that other jobs keep busy, a process with several OpenMP threads can run many
+# times slower than one with a single thread: pass SINGLE_THREADS=1 there.
 set -euo pipefail
 root=$1 repo=$2 out=$3; shift 3
 backbones=("${@:-unet}")
@@ -34,7 +36,7 @@ for bb in "${backbones[@]}"; do
     rm -rf "$run" "$run.eval"
     t0=$(date +%s.%N)
     if [ "$n" = 1 ]; then  # no launcher: LeRobot's Accelerator runs as a single process
-      OMP_NUM_THREADS=$cores lerobot-train "${common[@]}" --policy.backbone="$bb" --batch_size="$batch" \
+      OMP_NUM_THREADS=${SINGLE_THREADS:-$cores} lerobot-train "${common[@]}" --policy.backbone="$bb" --batch_size="$batch" \
         --output_dir="$run" > "$run.log" 2>&1
     else
       accelerate launch --multi_gpu --num_processes "$n" --num_cpu_threads_per_process "$threads" \
