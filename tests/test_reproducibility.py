@@ -8,6 +8,7 @@ index_put with duplicate indices, done by atomic adds) would show up as differin
 import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.utils.constants import ACTION
 
 import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
@@ -27,8 +28,9 @@ def synthetic_batches(ws, steps: int, batch: int) -> list[dict[str, torch.Tensor
         u = torch.rand(batch, 2, generator=g, dtype=torch.float64)
         x = ws.x_min_m + u[:, 0] * (ws.x_max_m - ws.x_min_m)
         y = ws.y_min_m + u[:, 1] * (ws.y_max_m - ws.y_min_m)
-        label = torch.stack([x, y, torch.full_like(x, 0.02), torch.zeros_like(x)], 1).float()
-        out.append({IMG: torch.rand(batch, 3, SIZE_PX, SIZE_PX, generator=g), "grasp_target": label})
+        # The label EAM reads: a 5-D action [x, y, z, yaw, gripper] whose x, y are the grasp point.
+        action = torch.stack([x, y, torch.full_like(x, 0.02), torch.zeros_like(x), torch.zeros_like(x)], 1).float()
+        out.append({IMG: torch.rand(batch, 3, SIZE_PX, SIZE_PX, generator=g), ACTION: action})
     return out
 
 
