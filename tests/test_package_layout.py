@@ -31,9 +31,6 @@ ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 MAX_EXPERIMENT_MODULE_LINES = 350
 MAX_MAIN_JOB_CODE_LINES = 80
 BLOCK_LINES = 6
-# Repeats owned by other work, excused until it lands: (module, a line of the repeated block).
-# backbones/layers.py: two G-CNN layers' constructors repeat one parameter list (issue 10, item 4).
-KNOWN_REPEATS = {("lerobot_eam/backbones/layers.py", 'padding_mode: str = "zeros",')}
 
 
 def _module_name(path: Path) -> str:
@@ -159,10 +156,6 @@ def test_no_block_of_six_code_lines_is_repeated_in_the_package():
         for i in range(len(lines) - BLOCK_LINES + 1):
             window = lines[i: i + BLOCK_LINES]
             seen[tuple(text for _, text in window)].append(f"{path.relative_to(ROOT.parent)}:{window[0][0]}")
-    repeated = {
-        block: places for block, places in seen.items()
-        if len(places) > 1 and not any(all(p.startswith(f"{m}:") for p in places) and line in block
-                                       for m, line in KNOWN_REPEATS)
-    }
+    repeated = {block: places for block, places in seen.items() if len(places) > 1}
     report = "\n\n".join(" and ".join(places) + ":\n    " + "\n    ".join(block) for block, places in repeated.items())
     assert not repeated, f"{len(repeated)} repeated block(s) of {BLOCK_LINES} lines:\n{report}"

@@ -280,20 +280,10 @@ class LiftingConv(_GroupConvBase):
             square's rotations and flips, so equivariance is kept.
     """
 
-    def __init__(
-        self,
-        in_channels: int,
-        out_fields: int,
-        group: Group,
-        kernel_size: int = 3,
-        bias: bool = True,
-        basis: FilterBasis = "auto",
-        padding_mode: str = "zeros",
-    ) -> None:
-        super().__init__(
-            in_channels, out_fields, group, kernel_size, bias, basis, (out_fields, in_channels), in_channels,
-            padding_mode,
-        )
+    def __init__(self, in_channels: int, out_fields: int, group: Group, kernel_size: int = 3, bias: bool = True,
+                 basis: FilterBasis = "auto", padding_mode: str = "zeros") -> None:
+        lead_shape, fan_in = (out_fields, in_channels), in_channels
+        super().__init__(in_channels, out_fields, group, kernel_size, bias, basis, lead_shape, fan_in, padding_mode)
         self.in_channels = in_channels
 
     @property
@@ -326,27 +316,10 @@ class GroupConv(_GroupConvBase):
         group, kernel_size, bias, basis, padding_mode: as in :class:`LiftingConv`.
     """
 
-    def __init__(
-        self,
-        in_fields: int,
-        out_fields: int,
-        group: Group,
-        kernel_size: int = 3,
-        bias: bool = True,
-        basis: FilterBasis = "auto",
-        padding_mode: str = "zeros",
-    ) -> None:
-        super().__init__(
-            in_fields,
-            out_fields,
-            group,
-            kernel_size,
-            bias,
-            basis,
-            (out_fields, in_fields, group.order),
-            in_fields * group.order,
-            padding_mode,
-        )
+    def __init__(self, in_fields: int, out_fields: int, group: Group, kernel_size: int = 3, bias: bool = True,
+                 basis: FilterBasis = "auto", padding_mode: str = "zeros") -> None:
+        lead_shape, fan_in = (out_fields, in_fields, group.order), in_fields * group.order
+        super().__init__(in_fields, out_fields, group, kernel_size, bias, basis, lead_shape, fan_in, padding_mode)
         self.in_fields = in_fields
 
     @property
