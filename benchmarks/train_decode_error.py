@@ -11,9 +11,9 @@ episode's home image.
 Example (the sample_sizes training that learnt no peak with l1_mse: D4, seed 1002, replicate 2
 of 75 rectangles, i.e. a dataset generated with ``--num-locations 75 --object rect --seed 2``)::
 
-    python -m datasets_gen --repo-id t/rect75s2 --root /tmp/rect75s2 --num-locations 75 --object rect --seed 2
-    python benchmarks/train_decode_error.py --root /tmp/rect75s2 --backbone D4 --seed 1002 --loss l1_mse
-    python benchmarks/train_decode_error.py --root /tmp/rect75s2 --backbone D4 --seed 1002 --loss peak_l1_mse
+    python -m datasets_gen --repo-id t/rect75s2 --root outputs/rect75s2 --num-locations 75 --object rect --seed 2
+    python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss l1_mse
+    python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss peak_l1_mse
 """
 
 from __future__ import annotations
