@@ -20,6 +20,16 @@ Target maps (thesis Alg. 1 steps 1-5 and section 7.3), for a target pixel ``(r^,
   4-neighbourhood (L1 == 1) is available via ``neighbourhood=4``. Values outside the
   neighbourhood are < 0.4.
 
+Orientation maps (issue D, thesis 9.2): ``(B, K, H, W)``, channel ``b`` scoring a grasp at the
+map angle ``phi_b = b * pi / K`` (:mod:`lerobot_eam.backbones.orientation`; the world yaw <-> map angle
+conversion is :meth:`Workspace.yaw_to_map_angle`). The target is the spatial map times an angle
+target over the bins (:func:`angle_weights`: ``"linear"``, the two bins around the label's angle
+weighted by closeness, or ``"one_hot"``, the nearest bin), at every copy of the angle under the
+object's grasp symmetry (a rectangle repeats every pi, a cube every pi / 2). Decoding
+(:func:`decode_grasp`) takes the argmax over (angle, pixel), refines the pixel like
+:func:`decode_pixel` and the angle by the centroid of the peak bin and its two circular
+neighbours, which recovers the label's angle exactly from a ``"linear"`` target.
+
 Camera yaw: with ``camera_yaw_rad = theta`` the camera (and a map predicted from its image) shows
 the yaw-0 map rotated by ``-theta`` as displayed, i.e. clockwise for positive ``theta``: for
 ``theta = pi / 2`` the map is ``torch.rot90(map_yaw0, k=-1, dims=(-2, -1))`` (tested). Decoding with
@@ -28,6 +38,7 @@ that workspace undoes the rotation.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -38,6 +49,8 @@ import torch.nn.functional as F
 from .workspace import Workspace
 
 MapKind = Literal["gradient", "one_hot"]
+AngleTarget = Literal["linear", "one_hot"]
+ANGLE_TARGETS = ("linear", "one_hot")
 LossKind = Literal["l1_mse", "peak_l1_mse", "softmax_ce"]
 
 PEAK_VALUE = 1.0
@@ -125,6 +138,63 @@ def make_target_maps(
     return maps_from_pixels(rows, cols, workspace.height_px, workspace.width_px, kind, neighbourhood, device=device)
 
 
+def angle_weights(
+    map_angle_rad: torch.Tensor | Sequence[float],
+    num_angles: int,
+    kind: AngleTarget = "linear",
+    period_rad: float = math.pi,
+) -> torch.Tensor:
+    """Angle targets over ``K`` bins: (B,) map angles in radians -> (B, K) float32 on their device.
+
+    ``"linear"``: weight ``max(0, 1 - d / bin)`` with ``d`` the circular distance (mod pi) from the
+    bin's angle and ``bin = pi / K``, so the two bins around the angle share 1 and a bin's own
+    angle gets 1 alone. ``"one_hot"``: 1 at the nearest bin. ``period_rad`` (pi, or pi / j) adds
+    the copies ``angle + i * period_rad``: every grasp of a symmetric object is a target.
+    """
+    if kind not in ANGLE_TARGETS:
+        raise ValueError(f"angle target must be one of {ANGLE_TARGETS}, got {kind!r}")
+    copies = round(math.pi / period_rad)
+    if copies < 1 or not math.isclose(copies * period_rad, math.pi, rel_tol=1e-9):
+        raise ValueError(f"the grasp yaw period must be pi / j for a whole j >= 1, got {period_rad!r} rad")
+    phi = torch.as_tensor(map_angle_rad, dtype=torch.float64).reshape(-1)
+    bin_rad = math.pi / num_angles
+    centres = torch.arange(num_angles, dtype=torch.float64, device=phi.device) * bin_rad
+    out = torch.zeros(phi.shape[0], num_angles, dtype=torch.float64, device=phi.device)
+    for i in range(copies):
+        d = torch.remainder(phi[:, None] + i * period_rad - centres[None], math.pi)
+        d = torch.minimum(d, math.pi - d) / bin_rad  # circular distance in bins
+        if kind == "linear":
+            out = out + (1 - d).clamp(min=0)
+        else:
+            out = out + F.one_hot(d.argmin(dim=1), num_angles).to(out.dtype)
+    return out.clamp(max=1).to(torch.float32)
+
+
+def make_orientation_targets(
+    workspace: Workspace,
+    xy: torch.Tensor,
+    yaw_rad: torch.Tensor,
+    num_angles: int,
+    kind: MapKind = "gradient",
+    angle_target: AngleTarget = "linear",
+    period_rad: float = math.pi,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Orientation targets for base-frame grasps: ``xy`` (B, 2) m, ``yaw_rad`` (B,) base-frame yaw.
+
+    Returns ``(target, peak)``, both (B, K, H, W) on ``xy``'s device: the spatial map
+    (:func:`make_target_maps`) times :func:`angle_weights` of the map angle, and the peak block of
+    ``"peak_l1_mse"`` (the spatial peak block at every bin with a positive angle weight).
+    """
+    spatial = make_target_maps(workspace, xy, kind=kind)
+    phi = workspace.yaw_to_map_angle(torch.as_tensor(yaw_rad).detach().cpu().double().reshape(-1).numpy())
+    w = angle_weights(torch.as_tensor(phi), num_angles, angle_target, period_rad).to(spatial.device)
+    if w.shape[0] != spatial.shape[0]:
+        raise ValueError(f"got {spatial.shape[0]} grasp points but {w.shape[0]} yaws")
+    target = spatial * w[:, :, None, None]
+    peak = (spatial > FAR_SCALE) & (w > 0)[:, :, None, None]
+    return target, peak
+
+
 # ---------------------------------------------------------------------------------------------
 # losses
 # ---------------------------------------------------------------------------------------------
@@ -134,8 +204,9 @@ def eam_loss(
     kind: LossKind = "l1_mse",
     activation: Literal["sigmoid", "identity"] = "sigmoid",
     reduction: Literal["mean", "sum", "none"] = "mean",
+    peak: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Loss between predicted maps (raw backbone logits) and target maps, both (B, 1, H, W).
+    """Loss between predicted maps (raw backbone logits) and target maps, both (B, 1 or K, H, W).
 
     * ``"l1_mse"`` (thesis Eq. 7.7): per sample ``mean|p - t| + mean (p - t)^2`` over pixels, with
       ``p = sigmoid(logits)`` by default. The thesis regresses map values directly; the sigmoid
@@ -152,9 +223,11 @@ def eam_loss(
       normalised to a distribution; with one-hot targets this is Transporter's loss.
 
     ``reduction``: ``"mean"`` / ``"sum"`` over the batch, or ``"none"`` for (B,) per-sample losses.
+    Orientation maps (K channels) are one map over (angle, pixel) for all three; ``peak`` (bool,
+    the target's shape) overrides ``"peak_l1_mse"``'s peak block (:func:`make_orientation_targets`).
     """
-    if pred_logits.ndim != 4 or pred_logits.shape[1] != 1:
-        raise ValueError(f"pred_logits must be (B, 1, H, W), got {tuple(pred_logits.shape)}")
+    if pred_logits.ndim != 4:
+        raise ValueError(f"pred_logits must be (B, 1 or K, H, W), got {tuple(pred_logits.shape)}")
     if target.shape != pred_logits.shape:
         raise ValueError(f"target shape {tuple(target.shape)} != pred_logits shape {tuple(pred_logits.shape)}")
     if not torch.isfinite(target).all():
@@ -172,7 +245,7 @@ def eam_loss(
             per_sample = diff.abs().mean(1) + diff.pow(2).mean(1)
         else:
             err = diff.abs() + diff.pow(2)
-            peak = (target.flatten(1) > FAR_SCALE).to(err.dtype)
+            peak = (target > FAR_SCALE if peak is None else peak).flatten(1).to(err.dtype)
             # clamp: a map may have no peak pixel (all-zero target) or nothing else (a 1x1 grid).
             per_sample = (err * peak).sum(1) / peak.sum(1).clamp(min=1) + (err * (1 - peak)).sum(1) / (
                 1 - peak
@@ -279,3 +352,58 @@ def decode_map(
     x, y = workspace.pixel_to_world(rows.cpu().double().numpy(), cols.cpu().double().numpy())
     out = torch.as_tensor(np.stack([x, y], axis=-1), dtype=dtype, device=m.device)
     return out[0] if single else out
+
+
+def angle_scores(logits: torch.Tensor, loss: LossKind) -> torch.Tensor:
+    """What a loss trains the map logits towards, comparable across bins: sigmoid, or softmax for CE.
+
+    The angle refinement of :func:`decode_grasp` weighs bins by these scores; for ``softmax_ce``
+    the per-pixel ``exp(logit - max)`` is the image-wide softmax up to one constant.
+    """
+    if loss == "softmax_ce":
+        return torch.exp(logits - logits.flatten(1).amax(1)[:, None, None, None])
+    return torch.sigmoid(logits)
+
+
+def decode_grasp(
+    workspace: Workspace,
+    scores: torch.Tensor,
+    subpixel: bool = False,
+    dtype: torch.dtype = torch.float32,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Grasp of each orientation map: (B, K, H, W) scores -> ``(xy (B, 2) m, yaw (B,) rad)``, base frame.
+
+    ``scores`` are non-negative and comparable across bins (:func:`angle_scores`). The argmax over
+    (angle, pixel) gives the bin ``b`` and pixel; the pixel is refined on bin ``b``'s map like
+    :func:`decode_pixel`, the angle (for K >= 3) by the centroid of ``v[b-1], v[b], v[b+1]``
+    (circular) minus their minimum, ``offset = (v[b+1] - v[b-1]) / sum``, within +-0.5 bin:
+    exact for the ``"linear"`` angle target. The map angle ``(b + offset) * pi / K`` goes to the
+    base-frame yaw in [-pi/2, pi/2) through :meth:`Workspace.map_angle_to_yaw`.
+    """
+    if scores.ndim != 4:
+        raise ValueError(f"orientation maps must be (B, K, H, W), got shape {tuple(scores.shape)}")
+    b, k, h, w = scores.shape
+    if (h, w) != (workspace.height_px, workspace.width_px):
+        raise ValueError(f"map size {(h, w)} does not match the workspace grid ({workspace.height_px}, {workspace.width_px})")
+    m = scores.float() if not scores.is_floating_point() else scores
+    _as_batched_maps(m.amax(1, keepdim=True))  # NaN / inf checks
+    flat = m.reshape(b, -1).argmax(1)
+    bins, pix = flat // (h * w), flat % (h * w)
+    bi = torch.arange(b, device=m.device)
+    if subpixel:  # on the peak bin's map, whose argmax is the peak pixel
+        rows, cols = decode_pixel(m[bi, bins][:, None], subpixel=True)
+    else:
+        rows, cols = pix // w, pix % w
+    x, y = workspace.pixel_to_world(rows.cpu().double().numpy(), cols.cpu().double().numpy())
+    offset = torch.zeros(b, dtype=torch.float64, device=m.device)
+    if k >= 3:
+        r0, c0 = pix // w, pix % w
+        fibre = m[bi, :, r0, c0].double()  # (B, K) at the peak pixel
+        v = torch.stack([fibre[bi, (bins - 1) % k], fibre[bi, bins], fibre[bi, (bins + 1) % k]], dim=1)
+        v = v - v.amin(dim=1, keepdim=True)
+        total = v.sum(1)
+        offset = torch.where(total > 0, (v[:, 2] - v[:, 0]) / total.clamp(min=1e-30), offset).clamp(-0.5, 0.5)
+    phi = ((bins.double() + offset) * math.pi / k).cpu().numpy()
+    yaw = torch.as_tensor(workspace.map_angle_to_yaw(phi), dtype=dtype, device=m.device)
+    xy = torch.as_tensor(np.stack([x, y], axis=-1), dtype=dtype, device=m.device)
+    return xy, yaw

@@ -154,6 +154,22 @@ class Workspace:
             return float(x), float(y)
         return x, y
 
+    def yaw_to_map_angle(self, yaw_rad):
+        """Base-frame grasp yaw -> map angle in [0, pi): counter-clockwise as displayed, 0 along image up.
+
+        Image up is base +x and image left base +y, so a yaw ``psi`` points at ``psi + 90 deg`` from
+        image right as displayed; the map angle drops the constant quarter turn, so ``phi = psi`` at
+        ``camera_yaw_rad = 0``, and a camera yawed by ``theta`` sees it at ``psi - theta``. Mod pi: a
+        parallel-jaw grasp at ``psi + pi`` is the same grasp. Scalars or arrays, like the other maps.
+        """
+        phi = np.mod(np.asarray(yaw_rad, dtype=np.float64) - self.camera_yaw_rad, math.pi)
+        return float(phi) if np.isscalar(yaw_rad) else phi
+
+    def map_angle_to_yaw(self, map_angle_rad):
+        """Map angle -> base-frame grasp yaw in [-pi/2, pi/2) (the inverse of :meth:`yaw_to_map_angle`)."""
+        psi = np.mod(np.asarray(map_angle_rad, dtype=np.float64) + self.camera_yaw_rad + math.pi / 2, math.pi) - math.pi / 2
+        return float(psi) if np.isscalar(map_angle_rad) else psi
+
     def pixel_index(self, x_m: float, y_m: float) -> tuple[int, int]:
         """The integer pixel (row, col) whose cell contains base-frame (x, y), clamped to the grid."""
         row, col = self.world_to_pixel(x_m, y_m)

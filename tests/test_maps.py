@@ -293,7 +293,7 @@ def test_loss_input_errors():
     t = torch.zeros(2, 1, 8, 8)
     with pytest.raises(ValueError, match="same|!="):
         eam_loss(torch.zeros(2, 1, 8, 9), t)
-    with pytest.raises(ValueError, match=r"\(B, 1, H, W\)"):
+    with pytest.raises(ValueError, match=r"\(B, 1 or K, H, W\)"):
         eam_loss(torch.zeros(2, 8, 8), torch.zeros(2, 8, 8))
     with pytest.raises(ValueError, match="positive total mass"):
         eam_loss(torch.zeros_like(t), t, "softmax_ce")

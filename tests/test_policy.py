@@ -9,7 +9,7 @@ import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.envs.configuration import GraspSchedule
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.errors import InvalidConfigError
-from lerobot_eam.maps import eam_loss, make_target_maps
+from lerobot_eam.maps import eam_loss, make_orientation_targets, make_target_maps
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy, prior_logit
 from lerobot_eam.policies.eam.processor_eam import make_eam_pre_post_processors
@@ -71,8 +71,8 @@ def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
             policy = EAMPolicy(make_config(backbone=backbone, head_init=init))
             with torch.no_grad():
                 losses[init, seed] = float(policy.forward(batch)[0])
-    target = make_target_maps(policy.workspace, batch["action"][:, :2])
-    flat = float(eam_loss(torch.full_like(target, prior_logit(policy.workspace, "gradient", "l1_mse")), target))
+    target, _ = make_orientation_targets(policy.workspace, batch["action"][:, :2], batch["action"][:, 3], 8)
+    flat = float(eam_loss(torch.full_like(target, prior_logit(policy.workspace, "gradient", "l1_mse", 8)), target))
     for seed in range(4):
         assert losses["prior", seed] == pytest.approx(flat, rel=0.02)
     assert max(losses["default", s] for s in range(4)) > 1.5 * flat
@@ -103,13 +103,14 @@ def test_action_head_plays_the_expert_schedule_to_the_decoded_point():
     policy = EAMPolicy(make_config()).eval()
     batch = scene_batch()
     policy.reset()
-    xy = policy.decode(batch)
+    decoded = policy.decode(batch)  # (B, 3) [x, y, yaw]
     sched = GraspSchedule()
     actions = [policy.select_action(batch) for _ in range(sched.total_steps)]
     for t, a in enumerate(actions):
         assert a.shape == (2, 5)
         for b in range(2):
-            grasp = np.array([*xy[b].tolist(), policy.config.grasp_height_m, 0.0], np.float32)
+            x, y, yaw = decoded[b].tolist()
+            grasp = np.array([x, y, policy.config.grasp_height_m, yaw], np.float32)
             np.testing.assert_allclose(a[b].numpy(), schedule_action(sched, t, grasp), atol=1e-6)
 
 

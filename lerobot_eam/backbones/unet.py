@@ -17,7 +17,9 @@ has ``base_width * 2**l * |G|`` channels. Defaults give every backbone 16 channe
 level (plain 16; C2 8 fields; C4 and D2 4; C8 and D4 2; D8 and C16 1), i.e. equal activation sizes
 and compute per layer, while a G-CNN has about |G| times fewer parameters (weight sharing).
 
-Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot_eam.maps`).
+Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot_eam.maps`). With
+``num_angles = K`` the output has K channels, one per grasp angle over [0, 180) deg, and the argmax
+over (angle, pixel) is the grasp; a G-CNN's angle axis is equivariant too (:mod:`.orientation`).
 Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors hold on any
 size. H and W must be divisible by ``2**depth``.
 
@@ -49,6 +51,7 @@ from .layers import (
     check_padding_mode,
     export_module,
 )
+from .orientation import OrientationPool, check_num_angles, orientation_fields
 
 PLAIN_NAMES = ("unet",)
 FIRST_LEVEL_CHANNELS = 16
@@ -97,7 +100,12 @@ class EAMBackbone(nn.Module):
         basis: filter parametrisation of the group convs (``"auto"``: free k x k taps when every
             rotation is a multiple of 90 degrees, the steerable ring basis otherwise, e.g. C8).
 
-    Input (B, in_channels, H, W) float; output (B, 1, H, W) logits.
+        num_angles: ``None``: one scalar map (the grasp point only). ``K``: ``K`` maps, one per grasp
+            angle ``b * 180 / K`` deg (:mod:`.orientation`); a plain net's head has ``K`` channels,
+            a G-CNN's reads ``2K / n`` regular fields as orientations, so rotating the scene by a
+            group rotation also shifts the angle axis.
+
+    Input (B, in_channels, H, W) float; output (B, 1 or num_angles, H, W) logits.
     """
 
     def __init__(
@@ -111,9 +119,12 @@ class EAMBackbone(nn.Module):
         upsample: Literal["bilinear", "nearest"] = "bilinear",
         basis: FilterBasis = "auto",
         padding_mode: str = "zeros",
+        num_angles: int | None = None,
     ) -> None:
         super().__init__()
         group = _parse_name(name)
+        if num_angles is not None:
+            check_num_angles(group, num_angles)
         check_padding_mode(padding_mode)
         if base_width is None:
             base_width = default_base_width(name)
@@ -165,8 +176,17 @@ class EAMBackbone(nn.Module):
         self.decoders = nn.ModuleList([block(widths[lv + 1] + widths[lv], widths[lv]) for lv in reversed(range(depth))])
         self.pool = FieldMaxPool2d()
         self.up = FieldUpsample(upsample)
-        head = nn.Conv2d(widths[0], 1, kernel_size=1)
-        self.head = head if group is None else nn.Sequential(GroupPool(group, group_pool), head)
+        self.num_angles = num_angles
+        if group is None:
+            head = nn.Conv2d(widths[0], num_angles or 1, kernel_size=1)
+            self.head = head
+        elif num_angles is None:
+            head = nn.Conv2d(widths[0], 1, kernel_size=1)
+            self.head = nn.Sequential(GroupPool(group, group_pool), head)
+        else:
+            # Regular fields read as orientations (orientation.py): the angle axis turns with the scene.
+            head = GroupConv(widths[0], orientation_fields(group, num_angles), group, 1, bias=True, basis=basis)
+            self.head = nn.Sequential(head, OrientationPool(group, num_angles))
         if group is None:
             # He init like the group convs (torch's default shrinks activations ~2.4x per layer), so
             # plain and G-CNN backbones start from comparable activation scales.
@@ -223,9 +243,16 @@ class EAMBackbone(nn.Module):
         return self.head(x)
 
     @property
-    def head_conv(self) -> nn.Conv2d:
-        """The final 1x1 conv (after the group pool of a G-CNN): logits = head_conv(features)."""
-        return self.head if isinstance(self.head, nn.Conv2d) else self.head[-1]
+    def out_channels(self) -> int:
+        """1 (a scalar grasp map) or ``num_angles`` (one map per grasp angle, see :mod:`.orientation`)."""
+        return self.num_angles or 1
+
+    @property
+    def head_conv(self) -> nn.Module:
+        """The final 1x1 conv: after the group pool (scalar map), or before the orientation pool."""
+        if isinstance(self.head, nn.Conv2d):
+            return self.head
+        return self.head[0] if self.num_angles else self.head[-1]
 
     @torch.no_grad()
     def init_head(self, bias: float, weight_std: float = 1e-3) -> None:
@@ -261,7 +288,8 @@ class EAMBackbone(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"name={self.name}, in_channels={self.in_channels}, base_width={self.base_width}, depth={self.depth}, "
-            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, channels={self.channels}{', exported' if self.exported else ''}"
+            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, channels={self.channels}, "
+            f"out_channels={self.out_channels}{', exported' if self.exported else ''}"
         )
 
 
@@ -269,7 +297,7 @@ def make_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> EAMBackbone
     """Build a backbone by name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
 
     ``kwargs``: ``base_width``, ``depth`` (default 3), ``kernel_size`` (default 3), ``group_pool``,
-    ``upsample``, ``basis``, ``padding_mode`` (see :class:`EAMBackbone`).
+    ``upsample``, ``basis``, ``padding_mode``, ``num_angles`` (see :class:`EAMBackbone`).
     """
     return EAMBackbone(name, in_channels=in_channels, **kwargs)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -191,6 +192,12 @@ class PandaGraspConfig(WorkspaceConfig):
         (never below :data:`MIN_GRASP_HEIGHT_M`). The expert grasps there; the EAM policy, which
         decodes only (x, y), takes its default from here."""
         return max(self.object_half_size_m[2], MIN_GRASP_HEIGHT_M)
+
+    @property
+    def grasp_yaw_period_rad(self) -> float:
+        """Yaw period of the target's grasps, rad: a parallel-jaw grasp at yaw and yaw + pi is the
+        same grasp, and a cube's grasps also repeat every quarter turn."""
+        return math.pi / 2 if self.object == "cube" else math.pi
 
     @property
     def schedule(self) -> GraspSchedule:

@@ -36,10 +36,11 @@ LEGACY_LABEL_KEY = "grasp_target"
 class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     """Spatially Equivariant Action Maps (thesis ch. 7).
 
-    A fully convolutional backbone maps the top image (``image_key``) to a 1 x H x W action map
-    aligned with it; the argmax pixel is decoded through the workspace mapping to a grasp point
-    (x, y) in the base frame, and the action head plays the expert's hover / descend / close / lift
-    schedule to it.
+    A fully convolutional backbone maps the top image (``image_key``) to an action map aligned with
+    it: with ``predict_yaw`` (default) ``num_angles`` x H x W, one map per grasp angle over
+    [0, 180) deg, otherwise 1 x H x W. The argmax is decoded through the workspace mapping to a
+    grasp point (x, y) in the base frame and, with ``predict_yaw``, the gripper yaw; the action
+    head plays the expert's hover / descend / close / lift schedule to that grasp.
 
     Training frames: EAM learns the map from the *unoccluded* view, as in the thesis. The default
     ``image_key`` is ``observation.images.top_home``, the reset-time top image the env repeats in
@@ -67,7 +68,20 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             over the target's peak block and the rest, so the peak weighs as much as the broad
             ramp: :func:`lerobot_eam.maps.eam_loss`) or ``"softmax_ce"`` (image-wide softmax,
             Transporter).
-        label_key: batch key whose ``[..., :2]`` is the grasp (x, y), base frame, m. ``"action"``
+        predict_yaw: decode the grasp yaw from the map's angle axis (thesis 9.2). ``False`` keeps
+            the fixed-yaw head of the thesis (one map, yaw ``grasp_yaw_rad``), for comparison.
+        num_angles: angle bins ``K`` over [0, 180) deg (``predict_yaw``). A G-CNN's rotations must
+            move whole bins: K a multiple of n / 2 for C_n / D_n (C8: 4, 8, 16...), see
+            :mod:`lerobot_eam.backbones.orientation`.
+        angle_target: the target over the bins, ``"linear"`` (the two bins around the label's
+            angle, weighted by closeness: decoding recovers the angle between bins) or
+            ``"one_hot"`` (the nearest bin), :func:`lerobot_eam.maps.angle_weights`.
+        grasp_yaw_period_deg: the objects' grasp symmetry, degrees (180 for a rectangle, 90 for a
+            cube): every symmetric copy of the label's yaw is a target, and decoded yaws are
+            reduced to the one nearest 0. ``None`` (default): the training dataset's object (its
+            generation record; 180 without one), resolved when training starts and saved.
+        label_key: batch key whose ``[..., :2]`` is the grasp (x, y), base frame, m, and
+            ``[..., 3]`` the grasp yaw, rad (``predict_yaw``). ``"action"``
             (default): the expert's schedule moves only z and the gripper, so every action frame
             holds the grasp x, y, and LeRobot's pre-processor keeps ``action`` (also when it is
             reloaded by ``--resume=true``). ``"grasp_target"`` (configs saved before) reads the
@@ -78,8 +92,8 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         subpixel: refine the argmax to sub-pixel precision when decoding.
         replan: ``"once"`` (decode on the first frame after ``reset()``, the thesis' protocol) or
             ``"every_step"``.
-        grasp_height_m / grasp_yaw_rad: TCP height (base-frame z above the table top, metres) and
-            yaw (rad) of the grasp; the map gives x, y only. The height defaults to the expert's
+        grasp_height_m / grasp_yaw_rad: TCP height (base-frame z above the table top, metres) and,
+            without ``predict_yaw``, the fixed yaw (rad) of the grasp. The height defaults to the expert's
             (:attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_height_m`).
         schedule: the hover / descend / close / lift schedule (same as the expert's), in steps at
             :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS`; ``fps`` (the env's control rate,
@@ -111,6 +125,10 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     loss: str = "l1_mse"
     image_key: str = HOME_IMAGE_KEY
     label_key: str = ACTION
+    predict_yaw: bool = True
+    num_angles: int = 8
+    angle_target: str = "linear"
+    grasp_yaw_period_deg: float | None = None
 
     subpixel: bool = False
     replan: str = "once"
@@ -133,6 +151,8 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     def _check_values(self) -> None:
         from lerobot_eam.backbones import from_name
         from lerobot_eam.backbones.layers import PADDING_MODES
+        from lerobot_eam.backbones.orientation import check_num_angles
+        from lerobot_eam.maps import ANGLE_TARGETS
 
         if self.label_key == LEGACY_LABEL_KEY:
             # The dataset feature is dropped by LeRobot's batch converter; `action` holds the same x, y.
@@ -154,6 +174,20 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             raise ValueError(f"policy.map_type must be one of {MAP_TYPES}, got {self.map_type!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"policy.loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.predict_yaw:
+            try:
+                check_num_angles(None if self.backbone == "unet" else from_name(self.backbone), self.num_angles)
+            except ValueError as e:
+                raise ValueError(f"policy.num_angles: {e}") from None
+        if self.angle_target not in ANGLE_TARGETS:
+            raise ValueError(f"policy.angle_target must be one of {ANGLE_TARGETS}, got {self.angle_target!r}")
+        if self.grasp_yaw_period_deg is not None:
+            copies = 180 / self.grasp_yaw_period_deg if self.grasp_yaw_period_deg > 0 else 0
+            if copies < 1 or not math.isclose(copies, round(copies)):
+                raise ValueError(
+                    f"policy.grasp_yaw_period_deg must be 180 / j for a whole j (180 for a rectangle, 90 for a cube) "
+                    f"or null (from the dataset), got {self.grasp_yaw_period_deg!r}"
+                )
         if self.replan not in REPLAN_MODES:
             raise ValueError(f"policy.replan must be one of {REPLAN_MODES}, got {self.replan!r}")
         if self.depth < 1:
@@ -201,8 +235,14 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         if h != w:
             raise ValueError(f"the action map must be square like the workspace image, got {h}x{w}")
         action = self.output_features.get(ACTION) if self.output_features else None
-        if action is None or tuple(action.shape) != (5,):
-            got = None if action is None else tuple(action.shape)
+        got = None if action is None else tuple(action.shape)
+        if self.predict_yaw and got is not None and len(got) == 1 and got[0] < 4:
+            raise ValueError(
+                f"policy.predict_yaw=true learns the grasp yaw from action[..., 3], but the dataset's action has "
+                f"shape {got}: it holds no yaw labels. Train with --policy.predict_yaw=false (fixed yaw "
+                "--policy.grasp_yaw_rad), or on a datasets_gen dataset (actions [x, y, z, yaw, gripper])"
+            )
+        if got != (5,):
             raise ValueError(f"EAM emits 5-D actions [x, y, z, yaw, gripper]; the dataset's action has shape {got}")
         state = self.input_features.get(OBS_STATE)
         if state is not None and state.type is FeatureType.STATE and tuple(state.shape) != (5,):
@@ -212,7 +252,8 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         """Refuse a training dataset whose env disagrees with this config; LeRobot's training start.
 
         ``dataset_meta`` is LeRobot's ``LeRobotDatasetMetadata`` (``.root``, ``.fps``). ``fps``
-        must be the dataset's. The workspace rectangle, camera yaw, grasp height and image size
+        must be the dataset's. The workspace rectangle, camera yaw, grasp height, image size and
+        grasp yaw period (of its object; filled in here when ``grasp_yaw_period_deg`` is None)
         must be those of the env config in the dataset's generation record
         (:data:`~lerobot_eam.envs.configuration.GENERATION_FILE`): otherwise the policy would
         decode its maps into another scene than the images show. A dataset without that record
@@ -234,8 +275,13 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
                 name, root, GENERATION_FILE, self.workspace_settings(),
             )
         else:
-            shared = {**self.workspace_settings(), "grasp_height_m": self.grasp_height_m}
-            recorded = {**env.workspace_settings(), "grasp_height_m": env.grasp_height_m}
+            period_deg = math.degrees(env.grasp_yaw_period_rad)
+            if self.grasp_yaw_period_deg is None:
+                self.grasp_yaw_period_deg = period_deg  # saved with the config: evaluation has no dataset
+            shared = {**self.workspace_settings(), "grasp_height_m": self.grasp_height_m,
+                      "grasp_yaw_period_deg": self.grasp_yaw_period_deg}
+            recorded = {**env.workspace_settings(), "grasp_height_m": env.grasp_height_m,
+                        "grasp_yaw_period_deg": period_deg}
             found += [
                 (f"policy.{k}", v, f"env {k}", recorded[k], k)
                 for k, v in shared.items()
@@ -259,6 +305,11 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
         )
 
     # -- derived -------------------------------------------------------------------------------
+    @property
+    def grasp_yaw_period_rad(self) -> float:
+        """The grasp symmetry period in radians (pi when neither set nor read from a dataset)."""
+        return math.radians(self.grasp_yaw_period_deg) if self.grasp_yaw_period_deg is not None else math.pi
+
     @property
     def image_size_px(self) -> int:
         return int(self.image_features[self.image_key].shape[1])

@@ -14,7 +14,15 @@ from torch import Tensor, nn
 
 from lerobot_eam.backbones import make_backbone
 from lerobot_eam.envs.schedule import schedule_action
-from lerobot_eam.maps import decode_map, eam_loss, make_target_maps
+from lerobot_eam.maps import (
+    angle_scores,
+    angle_weights,
+    decode_grasp,
+    decode_map,
+    eam_loss,
+    make_orientation_targets,
+    make_target_maps,
+)
 
 from .configuration_eam import EAMConfig
 
@@ -27,23 +35,34 @@ NO_PEAK_DECODE_ERROR_MM = 20.0
 NO_PEAK_WINDOW_BATCHES = 50
 
 
-def prior_logit(workspace, map_type: str, loss: str) -> float:
+def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = None, angle_target: str = "linear",
+                period_rad: float = math.pi) -> float:
     """Logit of the best flat map: ``logit(mean target value)`` of a grasp at the workspace centre.
 
-    For ``softmax_ce`` a flat map's level does not matter (softmax is shift invariant): 0.
+    With ``num_angles`` the mean is over the (angle, pixel) target of a yaw-0 grasp. For
+    ``softmax_ce`` a flat map's level does not matter (softmax is shift invariant): 0.
     """
     if loss == "softmax_ce":
         return 0.0
     p = float(make_target_maps(workspace, [workspace.center_m], kind=map_type).mean())
+    if num_angles is not None:
+        p *= float(angle_weights([0.0], num_angles, angle_target, period_rad).mean())
     return math.log(p / (1 - p))
 
 
-class EAMPolicy(PreTrainedPolicy):
-    """Predicts *where* to grasp: a map aligned with the top image, decoded to (x, y) in the base frame.
+def yaw_error_rad(yaw_rad: Tensor, label_rad: Tensor, period_rad: float = math.pi) -> Tensor:
+    """|yaw - label| reduced mod the grasp symmetry ``period_rad`` into [0, period / 2], radians."""
+    d = torch.remainder(yaw_rad - label_rad, period_rad)
+    return torch.minimum(d, period_rad - d)
 
-    ``forward`` trains the map against the thesis' target map built from the grasp label;
-    ``select_action`` decodes the map (once per episode by default) and emits the expert's
-    hover / descend / close / lift schedule to that point as absolute 5-D TCP actions.
+
+class EAMPolicy(PreTrainedPolicy):
+    """Predicts *where* and *how* to grasp: a map aligned with the top image, decoded to (x, y, yaw).
+
+    ``forward`` trains the map against the thesis' target map built from the grasp label (times
+    an angle target over the map's angle bins with ``predict_yaw``); ``select_action`` decodes the
+    map (once per episode by default) and emits the expert's hover / descend / close / lift
+    schedule to that grasp as absolute 5-D TCP actions, the decoded yaw in every one.
 
     Example:
         lerobot-train --policy.type=eam --policy.backbone=C8 --dataset.repo_id=me/rect75 \\
@@ -61,11 +80,14 @@ class EAMPolicy(PreTrainedPolicy):
         self.config = config
         self.backbone = make_backbone(
             config.backbone, in_channels=3, base_width=config.base_width, depth=config.depth, kernel_size=config.kernel_size,
-            padding_mode=config.padding_mode,
+            padding_mode=config.padding_mode, num_angles=config.num_angles if config.predict_yaw else None,
         )
         self.workspace = config.workspace()
         if config.head_init == "prior":
-            self.backbone.init_head(bias=prior_logit(self.workspace, config.map_type, config.loss))
+            self.backbone.init_head(bias=prior_logit(
+                self.workspace, config.map_type, config.loss, config.num_angles if config.predict_yaw else None,
+                config.angle_target, config.grasp_yaw_period_rad,
+            ))
         self.schedule = config.schedule.scaled_to_fps(config.fps)
         # The eval-time plain-conv copy of the backbone, in a dict so that nn.Module does not
         # register it: it must never enter state_dict() / parameters() (save_pretrained would write
@@ -118,7 +140,7 @@ class EAMPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Call at the start of every episode: forgets the decoded grasp and restarts the schedule."""
         self._step = 0
-        self._grasp_xy: Tensor | None = None
+        self._grasp: Tensor | None = None  # (B, 3) [x, y, yaw], base frame, m and rad
         self.last_map: Tensor | None = None
 
     def train(self, mode: bool = True):
@@ -143,26 +165,36 @@ class EAMPolicy(PreTrainedPolicy):
         if key not in batch:
             raise KeyError(
                 f"training batch has no {key!r} (the grasp label: its [..., :2] is the grasp x, y in the base "
-                f"frame, m); found {sorted(batch)}. LeRobot's pre-processor keeps only observation.*, action and "
-                "its metadata keys, so use --policy.label_key=action (the default: every action frame of a "
-                "datasets_gen demonstration holds the grasp x, y)"
+                f"frame, m, [..., 3] the yaw, rad); found {sorted(batch)}. LeRobot's pre-processor keeps only "
+                "observation.*, action and its metadata keys, so use --policy.label_key=action (the default: every "
+                "action frame of a datasets_gen demonstration holds the grasp x, y and yaw)"
             )
-        label_xy = batch[key][..., :2].to(torch.float32)
-        if label_xy.ndim == 3:  # (B, T, D) if a delta window was requested
-            label_xy = label_xy[:, 0]
+        label = batch[key].to(torch.float32)
+        if label.ndim == 3:  # (B, T, D) if a delta window was requested
+            label = label[:, 0]
+        label_xy = label[..., :2]
         logits = self.predict_map(self._image(batch))
-        target = make_target_maps(self.workspace, label_xy, kind=self.config.map_type).to(logits)
-        loss = eam_loss(logits, target, kind=self.config.loss)
+        cfg = self.config
+        if cfg.predict_yaw:
+            target, peak = make_orientation_targets(self.workspace, label_xy, label[..., 3], cfg.num_angles,
+                                                    cfg.map_type, cfg.angle_target, cfg.grasp_yaw_period_rad)
+            loss = eam_loss(logits, target.to(logits), kind=cfg.loss, peak=peak)
+        else:
+            target = make_target_maps(self.workspace, label_xy, kind=cfg.map_type).to(logits)
+            loss = eam_loss(logits, target, kind=cfg.loss)
         with torch.no_grad():
-            decoded = decode_map(self.workspace, logits.detach(), subpixel=self.config.subpixel).to(label_xy)
-            err = torch.linalg.vector_norm(decoded - label_xy, dim=-1)
+            grasp = self._decode_logits(logits.detach()).to(label)
+            err = torch.linalg.vector_norm(grasp[:, :2] - label_xy, dim=-1)
         decode_error_mm = float(err.mean() * 1000)
         if self.training:
             self._recent_decode_errors_mm.append(decode_error_mm)
-        return loss, {"decode_error_mm": decode_error_mm, "within_1cm": float((err < 0.01).float().mean())}
+        info = {"decode_error_mm": decode_error_mm, "within_1cm": float((err < 0.01).float().mean())}
+        if cfg.predict_yaw:
+            info["yaw_error_deg"] = float(yaw_error_rad(grasp[:, 2], label[..., 3], cfg.grasp_yaw_period_rad).mean().rad2deg())
+        return loss, info
 
     def predict_map(self, images: Tensor) -> Tensor:
-        """(B, 3, H, W) images -> (B, 1, H, W) map logits; clear errors on bad input.
+        """(B, 3, H, W) images -> (B, K or 1, H, W) map logits (K = num_angles with predict_yaw); clear errors.
 
         Images are float in [0, 1] (what LeRobot's dataset and ``preprocess_observation`` give), or
         uint8, converted by LeRobot's own rule ``/ 255``. Other integer dtypes and float values
@@ -198,46 +230,59 @@ class EAMPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def decode(self, batch: dict[str, Tensor]) -> Tensor:
-        """Grasp points (B, 2) [x, y] in the base frame, metres, from the batch's top image."""
+        """Grasps (B, 3) [x, y, yaw] in the base frame (m, rad) from the batch's top image.
+
+        Without ``predict_yaw`` the yaw is the fixed ``grasp_yaw_rad``.
+        """
         images = self._image(batch)
         logits = self.predict_map(images)
         self.last_map = logits
-        xy = decode_map(self.workspace, logits, subpixel=self.config.subpixel)
+        grasp = self._decode_logits(logits)
         if self.config.overlay_dir:
-            self._write_overlays(images, logits, xy)
-        return xy.to(torch.float32)
+            self._write_overlays(images, logits, grasp)
+        return grasp.to(torch.float32)
+
+    def _decode_logits(self, logits: Tensor) -> Tensor:
+        cfg = self.config
+        if not cfg.predict_yaw:
+            xy = decode_map(self.workspace, logits, subpixel=cfg.subpixel, dtype=torch.float64)
+            return torch.cat([xy, torch.full_like(xy[:, :1], cfg.grasp_yaw_rad)], dim=1)
+        xy, yaw = decode_grasp(self.workspace, angle_scores(logits, cfg.loss), subpixel=cfg.subpixel, dtype=torch.float64)
+        # The symmetric copy of the grasp nearest yaw 0: the least turn of the gripper from home.
+        p = cfg.grasp_yaw_period_rad
+        return torch.cat([xy, (torch.remainder(yaw + p / 2, p) - p / 2)[:, None]], dim=1)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The remaining schedule from the current step: (B, T_remaining, 5)."""
-        xy = self._grasp(batch)
+        grasp = self._episode_grasp(batch)
         steps = range(self._step, max(self.schedule.total_steps, self._step + 1))
-        return torch.stack([self._actions_at(t, xy) for t in steps], dim=1)
+        return torch.stack([self._actions_at(t, grasp) for t in steps], dim=1)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        xy = self._grasp(batch)
-        action = self._actions_at(self._step, xy)
+        grasp = self._episode_grasp(batch)
+        action = self._actions_at(self._step, grasp)
         self._step += 1
         return action
 
     # -- internals ------------------------------------------------------------------------------
-    def _grasp(self, batch: dict[str, Tensor]) -> Tensor:
+    def _episode_grasp(self, batch: dict[str, Tensor]) -> Tensor:
         state = batch.get("observation.state")
         if state is not None and state.shape[-1] != 5:
             raise ValueError(f"observation.state must be the 5-D TCP state, got {tuple(state.shape)}")
-        if self._grasp_xy is not None and self.config.replan == "once":
+        if self._grasp is not None and self.config.replan == "once":
             images = self._image(batch)
             n = images.shape[0] if images.ndim == 4 else 1
-            if n != self._grasp_xy.shape[0]:
+            if n != self._grasp.shape[0]:
                 raise ValueError(
                     f"select_action got a batch of {n} observations, but this episode's grasps were decoded "
-                    f"for {self._grasp_xy.shape[0]} (replan=once): call policy.reset() at the start of every "
+                    f"for {self._grasp.shape[0]} (replan=once): call policy.reset() at the start of every "
                     "episode, before the first select_action of a new batch"
                 )
-        if self._grasp_xy is None or self.config.replan == "every_step":
-            self._grasp_xy = self.decode(batch)
-        return self._grasp_xy
+        if self._grasp is None or self.config.replan == "every_step":
+            self._grasp = self.decode(batch)
+        return self._grasp
 
     def _image(self, batch: dict[str, Tensor]) -> Tensor:
         key = self.config.image_key
@@ -248,14 +293,14 @@ class EAMPolicy(PreTrainedPolicy):
             )
         return batch[key]
 
-    def _actions_at(self, step: int, xy: Tensor) -> Tensor:
+    def _actions_at(self, step: int, grasp: Tensor) -> Tensor:
         out = []
-        for x, y in xy.cpu().numpy():
-            grasp = np.array([x, y, self.config.grasp_height_m, self.config.grasp_yaw_rad], dtype=np.float32)
-            out.append(schedule_action(self.schedule, step, grasp))
-        return torch.from_numpy(np.stack(out)).to(xy.device)
+        for x, y, yaw in grasp.cpu().numpy():
+            xyz_yaw = np.array([x, y, self.config.grasp_height_m, yaw], dtype=np.float32)
+            out.append(schedule_action(self.schedule, step, xyz_yaw))
+        return torch.from_numpy(np.stack(out)).to(grasp.device)
 
-    def _write_overlays(self, images: Tensor, logits: Tensor, xy: Tensor) -> None:
+    def _write_overlays(self, images: Tensor, logits: Tensor, grasp: Tensor) -> None:
         from lerobot_eam.viz import save_map_overlay
 
         out = Path(self.config.overlay_dir)
@@ -263,13 +308,16 @@ class EAMPolicy(PreTrainedPolicy):
             if self._overlays_written >= self.config.max_overlays:
                 return
             stem = out / f"overlay_{self._overlays_written:04d}"
-            decoded = tuple(float(v) for v in xy[b])
-            save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b, 0].cpu(), self.workspace, decoded_xy=decoded)
+            decoded = tuple(float(v) for v in grasp[b, :2])
+            yaw = float(grasp[b, 2]) if self.config.predict_yaw else None
+            save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b].amax(0).cpu(), self.workspace,
+                             decoded_xy=decoded)
             # The raw arrays, so a report can redraw the overlay with the true object from the env's log.
             np.savez_compressed(
                 stem.with_suffix(".npz"),
                 image=images[b].cpu().numpy().astype(np.float16),
-                map=logits[b, 0].cpu().numpy().astype(np.float32),
+                map=logits[b].cpu().numpy().astype(np.float32),
                 decoded_xy=np.asarray(decoded, dtype=np.float64),
+                **({} if yaw is None else {"decoded_yaw_rad": np.float64(yaw)}),
             )
             self._overlays_written += 1
