@@ -183,7 +183,9 @@ def make_orientation_targets(
 
     Returns ``(target, peak)``, both (B, K, H, W) on ``xy``'s device: the spatial map
     (:func:`make_target_maps`) times :func:`angle_weights` of the map angle, and the peak block of
-    ``"peak_l1_mse"`` (the spatial peak block at every bin with a positive angle weight).
+    ``"peak_l1_mse"``: the spatial peak block at *every* bin, so the angle profile at the grasp
+    pixel weighs as much as the rest of the map (with only the weighted bins there, a map scoring
+    every angle high at the grasp pixel would pay for its wrong bins at the rest's tiny weight).
     """
     spatial = make_target_maps(workspace, xy, kind=kind)
     phi = workspace.yaw_to_map_angle(torch.as_tensor(yaw_rad).detach().cpu().double().reshape(-1).numpy())
@@ -191,7 +193,7 @@ def make_orientation_targets(
     if w.shape[0] != spatial.shape[0]:
         raise ValueError(f"got {spatial.shape[0]} grasp points but {w.shape[0]} yaws")
     target = spatial * w[:, :, None, None]
-    peak = (spatial > FAR_SCALE) & (w > 0)[:, :, None, None]
+    peak = (spatial > FAR_SCALE).expand_as(target)
     return target, peak
 
 
