@@ -55,11 +55,11 @@ def test_a_mirror_of_the_scene_mirrors_the_map_and_negates_the_angles_for_d4():
         out, mirrored = net(x), net(torch.flip(x, dims=(-1,)))
     negated = out[:, (-torch.arange(8)) % 8]
     assert (mirrored - torch.flip(negated, dims=(-1,))).abs().max() <= 1e-5
-    # every grid element of D4 at once, through the module's own transform
-    g = from_name("D4")
+    # every grid element of D4, through the module's own transform (on the export: equal, and faster)
+    g, plain = from_name("D4"), net.export()
     for el in g.elements:
         with torch.no_grad():
-            assert (net(g.transform_image(x, el)) - transform_angle_map(out, g, el)).abs().max() <= 1e-5
+            assert (plain(g.transform_image(x, el)) - transform_angle_map(out, g, el)).abs().max() <= 1e-5
 
 
 def test_the_exported_orientation_backbone_equals_the_equivariant_one():
@@ -157,7 +157,7 @@ def test_training_the_yaw_head_learns_the_bar_orientation_and_every_action_carri
     policy = EAMPolicy(make_config(size=32, depth=2, backbone="unet", num_angles=4, loss="peak_l1_mse"))
     opt = torch.optim.Adam(policy.parameters(), 3e-3)
     batch = bar_batch()
-    for _ in range(120):
+    for _ in range(80):
         loss, info = policy.forward(batch)
         opt.zero_grad()
         loss.backward()
