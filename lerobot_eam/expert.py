@@ -47,10 +47,10 @@ class ScriptedGraspExpert:
         c, s = math.cos(yaw), math.sin(yaw)
         gx_w, gy_w = x + c * u - s * v, y + s * u + c * v
         # Fingers close along the TCP's y axis; aligning the TCP x axis with the object's x axis
-        # squeezes a rectangle across its short side. A cube is symmetric under quarter turns.
-        period = math.pi / 2 if env.config.object == "cube" else math.pi
-        grasp_yaw = (yaw + period / 2) % period - period / 2
-        grasp_yaw = wrap_half_turn(grasp_yaw)
+        # squeezes a rectangle across its short side. The equivalent yaw nearest 0 keeps the
+        # wrist's turn short and the label unique.
+        period = env.config.grasp_yaw_period_rad
+        grasp_yaw = wrap_half_turn((yaw + period / 2) % period - period / 2)
         self.grasp = np.array([gx_w, gy_w, env.config.grasp_height_m, grasp_yaw], dtype=np.float32)
         return self.grasp
 

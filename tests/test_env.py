@@ -1,5 +1,6 @@
 """The Panda grasp env: camera alignment, reproducibility, API contract, clear errors."""
 
+import json
 import math
 
 import gymnasium as gym
@@ -94,27 +95,86 @@ def test_without_the_live_camera_an_episode_is_the_same_minus_its_live_frames(cu
         blind.close()
 
 
-@pytest.mark.parametrize("offset_m,aimed", [(0.0, True), (0.03, False)])
-def test_is_aimed_judges_the_commanded_grasp_point_not_where_the_arm_ends_up(offset_m, aimed):
-    """A fixed-yaw grasp of a 90-degree rectangle: the fingers land on its long side and push the
-    TCP off (is_reached false), yet aiming at its centre counts as aimed; 3 cm across its short
-    axis does not."""
+def _close_on(env: PandaGraspEnv, target_pose, aim) -> dict:
+    """Reset with the target at ``target_pose`` [x, y, yaw], play the shared schedule towards the
+    grasp ``aim`` [x, y, z, yaw] up to the first step that closes the gripper; that step's info."""
     from lerobot_eam.envs.configuration import GraspSchedule
     from lerobot_eam.envs.schedule import schedule_action
 
-    env = PandaGraspEnv(PandaGraspConfig(object="rect", rotation="90"))
-    try:
-        _, info = env.reset(seed=4)
-        x, y, yaw = (float(v) for v in info["target_pose"])
-        assert abs(yaw - math.pi / 2) < 1e-6
-        aim = np.array([x + offset_m, y, 0.02, 0.0])  # the short axis of the rotated box is along x
-        sched = GraspSchedule()
-        for t in range(sched.approach_steps + sched.descend_steps + 1):  # up to the first closed step
-            _, _, _, _, info = env.step(schedule_action(sched, t, aim))
-        assert info["is_aimed"] is aimed
+    env.reset(seed=0, options={"target_pose": target_pose})
+    sched = GraspSchedule()
+    for t in range(sched.approach_steps + sched.descend_steps + 1):
+        _, _, _, _, info = env.step(schedule_action(sched, t, np.asarray(aim, dtype=np.float64)))
+    return info
+
+
+@pytest.fixture(scope="module")
+def rect_env():
+    env = PandaGraspEnv(PandaGraspConfig(object="rect", live_camera=False))
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("offset_m,yaw_rad,aimed", [(0.0, math.pi / 2, True), (0.03, math.pi / 2, False), (0.0, 0.0, False)])
+def test_is_aimed_judges_the_commanded_grasp_point_and_yaw_not_where_the_arm_ends_up(rect_env, offset_m, yaw_rad, aimed):
+    """A 90-degree rectangle: aiming at its centre with its yaw is aimed; 3 cm across its short
+    axis is not, and neither is a fixed-yaw (0) grasp at its centre, although the point is right:
+    that grasp would close on the long side."""
+    x, y = 0.5, 0.05
+    info = _close_on(rect_env, [x, y, math.pi / 2], [x + offset_m, y, 0.02, yaw_rad])  # short axis along base x
+    assert info["is_aimed"] is aimed
+    if yaw_rad == 0.0:
+        assert info["cmd_yaw_error_deg"] == pytest.approx(90.0)
         assert info["is_reached"] is False  # the open fingers (8 cm) cannot straddle its 9 cm side
+
+
+@pytest.mark.parametrize("object_yaw_deg", [30.0, -70.0])
+def test_reach_and_aim_need_the_yaw_within_the_tolerance(rect_env, object_yaw_deg):
+    """The TCP right on a rotated rectangle's centre is reached and aimed only when the grasp yaw
+    is within ``yaw_tolerance_deg`` of the object's (modulo a half turn); the errors say by how much."""
+    tol = rect_env.config.yaw_tolerance_deg
+    x, y, yaw = 0.45, -0.05, math.radians(object_yaw_deg)
+    for offset_deg, expected in [(0.5 * tol, True), (-0.5 * tol, True), (tol + 8.0, False), (-(tol + 8.0), False)]:
+        # Commanding the equivalent yaw half a turn away (wrapped into the action range) changes nothing.
+        cmd_yaw = (yaw + math.radians(offset_deg) + math.pi / 2) % math.pi - math.pi / 2
+        info = _close_on(rect_env, [x, y, yaw], [x, y, 0.02, cmd_yaw])
+        assert info["cmd_yaw_error_deg"] == pytest.approx(abs(offset_deg), abs=1e-3)
+        assert info["yaw_error_deg"] == pytest.approx(abs(offset_deg), abs=1.5)  # the TCP follows the command
+        assert info["is_aimed"] is expected and info["is_reached"] is expected, (offset_deg, info)
+
+
+def test_a_cube_grasp_a_quarter_turn_off_is_the_same_grasp(cube_env):
+    x, y, yaw = 0.55, 0.1, math.radians(10.0)
+    info = _close_on(cube_env, [x, y, yaw], [x, y, 0.02, yaw - math.pi / 2])
+    assert info["cmd_yaw_error_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert info["is_aimed"] is True and info["is_reached"] is True
+
+
+def test_yaw_errors_are_nan_until_the_gripper_closes_and_logged_per_episode(tmp_path):
+    log = tmp_path / "episodes.jsonl"
+    env = PandaGraspEnv(PandaGraspConfig(object="rect", live_camera=False, episode_log=str(log)))
+    try:
+        _, info = env.reset(seed=0, options={"target_pose": [0.5, 0.0, 0.4]})
+        assert math.isnan(info["yaw_error_deg"]) and math.isnan(info["cmd_yaw_error_deg"])
+        info = _close_on(env, [0.5, 0.0, 0.4], [0.5, 0.0, 0.02, 0.4 + math.radians(12.0)])
+        env.reset(seed=1)
+        env.step(np.array([0.5, 0.0, 0.2, 0.0, 0.0], np.float32))  # an episode that never closes
+        env.close()
+        first, second = (json.loads(line) for line in log.read_text().splitlines())
     finally:
         env.close()
+    assert first["cmd_yaw_error_deg"] == pytest.approx(12.0, abs=1e-2)
+    assert first["yaw_error_deg"] == pytest.approx(info["yaw_error_deg"], abs=1e-2)
+    assert second["yaw_error_deg"] is None and second["cmd_yaw_error_deg"] is None
+
+
+def test_yaw_tolerance_is_validated_against_the_grasp_period():
+    assert PandaGraspConfig(object="rect").grasp_yaw_period_rad == pytest.approx(math.pi)
+    assert PandaGraspConfig(object="cube").grasp_yaw_period_rad == pytest.approx(math.pi / 2)
+    with pytest.raises(ValueError, match="yaw_tolerance_deg must be in \\[0, 45\\]"):
+        PandaGraspConfig(object="cube", yaw_tolerance_deg=50.0)
+    with pytest.raises(ValueError, match="yaw_tolerance_deg"):
+        PandaGraspConfig(object="rect", yaw_tolerance_deg=-1.0)
 
 
 def test_passes_gymnasium_env_checker():
@@ -132,7 +192,7 @@ def test_observation_and_info_contract(cube_env):
     assert obs["pixels"]["top"].dtype == np.uint8 and obs["pixels"]["top"].shape == (64, 64, 3)
     np.testing.assert_array_equal(obs["pixels"]["top_home"], obs["pixels"]["top"])
     assert obs["agent_pos"].dtype == np.float32 and obs["agent_pos"].shape == (5,)
-    assert set(info) >= {"is_success", "is_reached", "is_aimed"} and info["is_success"] is False
+    assert set(info) >= {"is_success", "is_reached", "is_aimed", "yaw_error_deg", "cmd_yaw_error_deg"} and info["is_success"] is False
     # The home image stays the reset-time view while the arm moves into the workspace.
     x, y, _ = info["target_pose"]
     for _ in range(25):  # 0.42 m down at the 0.25 m/s vertical speed limit: 17 steps

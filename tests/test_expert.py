@@ -82,3 +82,29 @@ def test_schedule_and_expert_work_at_another_control_rate():
         env.close()
     assert success and reached
     assert steps == 2 * GraspSchedule().total_steps
+
+
+# (object, object yaw at reset, expected label yaw), rad.
+LABEL_CASES = {
+    "rect": [(2.0, 2.0 - np.pi), (-1.2, -1.2)],  # a half turn away is the same parallel-jaw grasp
+    "cube": [(1.2, 1.2 - np.pi / 2), (-0.9, -0.9 + np.pi / 2)],  # a cube also repeats every quarter turn
+}
+
+
+@pytest.mark.parametrize("obj", sorted(LABEL_CASES))
+def test_expert_labels_reduce_the_object_yaw_modulo_its_grasp_period(obj):
+    """The label yaw is the object's yaw reduced into [-period/2, period/2) (the turn nearest the
+    home yaw 0), and every action frame carries the grasp's x, y and yaw."""
+    env = PandaGraspEnv(PandaGraspConfig(object=obj, live_camera=False))
+    period = env.config.grasp_yaw_period_rad
+    try:
+        for object_yaw, label_yaw in LABEL_CASES[obj]:
+            env.reset(seed=0, options={"target_pose": [0.5, 0.0, object_yaw]})
+            expert = ScriptedGraspExpert(np.random.default_rng(0))
+            grasp = expert.plan(env)
+            assert -period / 2 <= grasp[3] < period / 2
+            assert grasp[3] == pytest.approx(label_yaw, abs=2e-3)  # the object settles at reset
+            actions = np.stack([expert.action(t) for t in range(expert.schedule.total_steps)])
+            np.testing.assert_array_equal(actions[:, [0, 1, 3]], np.broadcast_to(grasp[[0, 1, 3]], (len(actions), 3)))
+    finally:
+        env.close()

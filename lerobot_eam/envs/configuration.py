@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -117,10 +118,18 @@ class PandaGraspConfig(WorkspaceConfig):
         episode_length: steps before truncation (``max_episode_steps``).
         terminate_on_success: end the episode once the object is lifted and held.
         render_size: side of ``render()`` frames (overview camera), pixels.
+        yaw_tolerance_deg: the largest grasp yaw error, degrees, that ``is_reached`` and
+            ``is_aimed`` accept (errors reduced modulo :attr:`grasp_yaw_period_rad`). The default
+            is the largest offset of ``benchmarks/bench_yaw_tolerance.py``'s grid at which the
+            scripted expert, its grasp yaw deliberately off by that much, still lifted every
+            randomly rotated rectangle (RESULTS.md, "Yaw tolerance"). Past it the lift rate
+            falls although the open fingers still straddle the rectangle up to a larger offset:
+            the grasp's physics, not the geometric bound, sets the tolerance.
         episode_log: if set, a JSONL file to which every finished episode appends its seed, true
-            target pose, TCP and commanded (x, y) at the close, ``is_reached``, ``is_aimed`` and
-            ``is_success`` (how the
-            thesis' reach metric gets out of ``lerobot-eval``, which only aggregates success).
+            target pose, TCP and commanded (x, y) at the close, the TCP's and the commanded yaw
+            error at the close (``yaw_error_deg``, ``cmd_yaw_error_deg``), ``is_reached``,
+            ``is_aimed`` and ``is_success`` (how the thesis' reach metric gets out of
+            ``lerobot-eval``, which only aggregates success).
     """
 
     object: str = "cube"
@@ -141,6 +150,7 @@ class PandaGraspConfig(WorkspaceConfig):
     render_size: int = 256
     success_lift_m: float = 0.05
     success_hold_steps: int = 2
+    yaw_tolerance_deg: float = 20.0
     episode_log: str | None = None
 
     def __post_init__(self) -> None:
@@ -161,6 +171,12 @@ class PandaGraspConfig(WorkspaceConfig):
             raise ValueError(f"fps and physics_substeps must be positive, got {self.fps}, {self.physics_substeps}")
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+        half_period_deg = math.degrees(self.grasp_yaw_period_rad) / 2
+        if not 0.0 <= self.yaw_tolerance_deg <= half_period_deg:
+            raise ValueError(
+                f"yaw_tolerance_deg must be in [0, {half_period_deg:g}] for a {self.object} (a yaw error is at "
+                f"most half its grasp period), got {self.yaw_tolerance_deg}"
+            )
         self.workspace  # noqa: B018  (validates the rectangle)
         self.region_box_m()  # validates the region string
 
@@ -180,6 +196,14 @@ class PandaGraspConfig(WorkspaceConfig):
     @property
     def object_half_size_m(self) -> tuple[float, float, float]:
         return OBJECT_HALF_SIZES_M[self.object]
+
+    @property
+    def grasp_yaw_period_rad(self) -> float:
+        """Period of the target's grasp yaw, radians: a parallel-jaw grasp at yaw and yaw + pi is
+        the same grasp, and a cube also looks the same after a quarter turn, so grasps at yaw and
+        yaw + period are equivalent (pi/2 for the cube, pi for the rectangle). Labels and yaw
+        errors are reduced modulo this period."""
+        return math.pi / 2 if self.object == "cube" else math.pi
 
     @property
     def control_dt_s(self) -> float:

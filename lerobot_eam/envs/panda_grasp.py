@@ -45,9 +45,22 @@ def wrap_half_turn(angle_rad: float) -> float:
     return (angle_rad + math.pi / 2) % math.pi - math.pi / 2
 
 
+def yaw_error_deg(yaw_a_rad: float, yaw_b_rad: float, period_rad: float) -> float:
+    """Angle between two grasp yaws, degrees in [0, period/2]: their difference reduced modulo
+    ``period_rad`` (a grasp's symmetry period, e.g.
+    :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`)."""
+    d = (yaw_a_rad - yaw_b_rad) % period_rad
+    return math.degrees(min(d, period_rad - d))
+
+
 def yaw_from_quat(quat_wxyz: np.ndarray) -> float:
     w, x, y, z = quat_wxyz
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _rounded_or_none(value: float, digits: int = 3) -> float | None:
+    """``value`` rounded for a JSON log, None for NaN (JSON has no NaN)."""
+    return None if math.isnan(value) else round(float(value), digits)
 
 
 def _make_renderer(model: mujoco.MjModel, size_px: int) -> mujoco.Renderer:
@@ -74,11 +87,20 @@ class PandaGraspEnv(gym.Env):
         safe bounds. ``step`` moves the commanded TCP towards it along a straight line under the
         speed limits, solves IK with mink and runs the physics.
     Info: ``is_success`` (target lifted >= ``success_lift_m`` and held between the fingers for
-        ``success_hold_steps`` steps), ``is_reached`` (thesis metric: the TCP was inside the
-        target's grasp region when the gripper closed), ``is_aimed`` (the commanded (x, y) at that
-        moment was inside the grasp region of the object's reset pose: the policy's aim, whatever
-        the arm then hit), ``target_pose`` [x, y, yaw] at reset,
-        ``ik_error_m``.
+        ``success_hold_steps`` steps), ``is_reached`` (the thesis metric extended by the yaw: when
+        the gripper was told to close, the TCP was inside the target's grasp region *and* its yaw
+        within ``config.yaw_tolerance_deg`` of the target's), ``is_aimed`` (the commanded (x, y) at
+        that moment was inside the grasp region of the object's reset pose *and* the commanded yaw
+        within the tolerance of its reset yaw: the policy's aim, whatever the arm then hit),
+        ``yaw_error_deg`` (the TCP's yaw against the target's current yaw at that moment) and
+        ``cmd_yaw_error_deg`` (the commanded yaw against the target's reset yaw), both degrees in
+        [0, period/2] modulo the target's
+        :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`, NaN until the
+        gripper closes; ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
+
+        Because of the yaw condition, a fixed-yaw grasp of a rotated rectangle is neither reached
+        nor aimed once the rotation exceeds the tolerance, even with the TCP on the object's centre
+        (before the condition existed it counted as reached when the arm was not pushed off).
 
     Example:
         >>> env = gym.make("lerobot_eam/PandaGrasp-v0", object="rect", rotation="random")
@@ -266,6 +288,8 @@ class PandaGraspEnv(gym.Env):
         self._ever_success = False
         self._closed_at_xy: list[float] | None = None
         self._closed_cmd_xy: list[float] | None = None
+        self._yaw_error_deg = math.nan
+        self._cmd_yaw_error_deg = math.nan
         self._is_aimed = False
         self._steps = 0
         self._ik_error_m = 0.0
@@ -300,13 +324,7 @@ class PandaGraspEnv(gym.Env):
         closing_now = grip >= 0.5 and not self._gripper_closed
         self._gripper_closed = grip >= 0.5
         if closing_now:
-            # Thesis metric: where the TCP is at the moment the gripper is told to close.
-            self._is_reached = self._tcp_in_grasp_region()
-            self._closed_at_xy = [round(float(v), 5) for v in self.data.site_xpos[self._tcp_site][:2]]
-            # The map's own accuracy, free of the arm's physics: a fixed-yaw gripper landing on a
-            # rotated rectangle is pushed off a correct target (is_reached false, is_aimed true).
-            self._closed_cmd_xy = [round(float(v), 5) for v in target_pos[:2]]
-            self._is_aimed = self._in_grasp_region(target_pos[0], target_pos[1], *self._target_pose)
+            self._judge_close(target_pos, target_yaw)
         n = self.config.physics_substeps
         for i in range(n):
             # Interpolating joint targets over the substeps keeps the servo torques smooth.
@@ -341,6 +359,8 @@ class PandaGraspEnv(gym.Env):
             "target_pose": [round(float(v), 5) for v in self._target_pose],
             "tcp_xy_at_close": self._closed_at_xy,
             "cmd_xy_at_close": self._closed_cmd_xy,
+            "yaw_error_deg": _rounded_or_none(self._yaw_error_deg),
+            "cmd_yaw_error_deg": _rounded_or_none(self._cmd_yaw_error_deg),
             "is_reached": bool(self._is_reached),
             "is_aimed": bool(self._is_aimed),
             "is_success": bool(self._ever_success),
@@ -419,11 +439,28 @@ class PandaGraspEnv(gym.Env):
         top_z = z + self.config.object_half_size_m[2]
         return self._in_grasp_region(tcp[0], tcp[1], x, y, yaw) and bool(tcp[2] <= top_z)
 
+    def _judge_close(self, target_pos: np.ndarray, target_yaw: float) -> None:
+        """The reach and aim metrics at the moment the gripper is told to close (see the class docstring)."""
+        period, tol = self.config.grasp_yaw_period_rad, self.config.yaw_tolerance_deg
+        # Thesis metric: where the TCP is at that moment; the yaw is judged against the object as
+        # it lies then (the fingers may already have turned it).
+        self._yaw_error_deg = yaw_error_deg(float(self.tcp_state()[3]), float(self.target_pose_now()[3]), period)
+        self._is_reached = self._tcp_in_grasp_region() and self._yaw_error_deg <= tol
+        self._closed_at_xy = [round(float(v), 5) for v in self.data.site_xpos[self._tcp_site][:2]]
+        # The policy's own accuracy, free of the arm's physics: the command against the reset pose
+        # it was planned from (a gripper landing off-yaw can push a correctly aimed object away).
+        self._closed_cmd_xy = [round(float(v), 5) for v in target_pos[:2]]
+        self._cmd_yaw_error_deg = yaw_error_deg(target_yaw, float(self._target_pose[2]), period)
+        in_region = self._in_grasp_region(target_pos[0], target_pos[1], *self._target_pose)
+        self._is_aimed = in_region and self._cmd_yaw_error_deg <= tol
+
     def _info(self) -> dict:
         return {
             "is_success": bool(self._is_success),
             "is_reached": bool(self._is_reached),
             "is_aimed": bool(self._is_aimed),
+            "yaw_error_deg": float(self._yaw_error_deg),
+            "cmd_yaw_error_deg": float(self._cmd_yaw_error_deg),
             "target_pose": self._target_pose.astype(np.float32),
             "ik_error_m": float(self._ik_error_m),
         }
