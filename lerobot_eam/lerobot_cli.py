@@ -8,9 +8,13 @@ overlays with the true object centre. What to run, seeds and caching are
 a preset of those experiments.
 
 Metrics (counts over an evaluation's seeded episodes, and the same as percent of episodes):
-``is_reached`` (thesis metric: TCP inside the grasp region when the gripper closes), ``is_aimed``
-(the commanded grasp point inside it: the map's accuracy without the arm's physics) and
-``is_success`` (lifted and held).
+``is_reached`` (thesis metric: TCP inside the grasp region when the gripper closes, with its yaw
+within the env's ``yaw_tolerance_deg``), ``is_aimed`` (the commanded grasp point inside it and the
+commanded yaw within the tolerance: the policy's accuracy without the arm's physics) and
+``is_success`` (lifted and held); and the yaw errors at the close, per episode and their medians
+(degrees, modulo the object's grasp period; see
+:class:`lerobot_eam.envs.panda_grasp.PandaGraspEnv`). Since the yaw condition exists a fixed-yaw
+policy on rotated rectangles is reached / aimed only where the rotation is within the tolerance.
 """
 
 from __future__ import annotations
@@ -184,14 +188,30 @@ def evaluated_episodes(eval_dir: Path, seed: int, n_episodes: int) -> list[dict]
     return episodes
 
 
+# Per-episode yaw errors of the env's episode log, degrees: TCP vs object, command vs object at reset.
+YAW_ERROR_KEYS = ("yaw_error_deg", "cmd_yaw_error_deg")
+
+
+def _median_or_none(values: list | None) -> float | None:
+    kept = [v for v in values or [] if v is not None]
+    return float(np.median(kept)) if kept else None
+
+
 def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
     """Counts and percentages of reached / lifted / aimed ``episodes`` (aimed: None for logs from before
-    the metric existed), with lerobot-eval's own ``pc_success`` and ``eval_s`` from ``eval_info.json``."""
+    the metric existed), with lerobot-eval's own ``pc_success`` and ``eval_s`` from ``eval_info.json``.
+
+    Yaw errors (degrees): ``yaw_error_deg`` / ``cmd_yaw_error_deg`` list one value per episode
+    (None where the gripper never closed) and ``median_yaw_error_deg`` /
+    ``median_cmd_yaw_error_deg`` their medians over the episodes that closed; all None for logs
+    from before the yaw errors were logged.
+    """
     n = len(episodes)
     info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     reached = sum(bool(r["is_reached"]) for r in episodes)
     lifted = sum(bool(r["is_success"]) for r in episodes)
     aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
+    yaw = {k: [r[k] for r in episodes] if all(k in r for r in episodes) else None for k in YAW_ERROR_KEYS}
     return {
         "seeds": [episodes[0]["seed"], episodes[-1]["seed"]],
         "n": n,
@@ -201,17 +221,22 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
         "is_success_pct": 100.0 * lifted / n,
         "aimed": aimed,
         "is_aimed_pct": None if aimed is None else 100.0 * aimed / n,
+        **yaw,
+        **{f"median_{k}": _median_or_none(v) for k, v in yaw.items()},
         "pc_success_lerobot": info.get("pc_success"),
         "lerobot_eval_s": info.get("eval_s"),
     }
 
 
 def compose_overlays(eval_dir: Path, episodes: list[dict], workspace: Workspace, count: int = 4,
-                     start_seed: int = EVAL_SEED) -> list[Path]:
-    """Redraw the policy's first overlays with the true object centre from the env log.
+                     start_seed: int = EVAL_SEED, object_half_size_m: tuple[float, ...] | None = None) -> list[Path]:
+    """Redraw the policy's first overlays with the true object from the env log.
 
     Overlay ``i`` is the ``i``-th decode of the eval, i.e. the episode with seed ``start_seed + i``
-    (the ``--seed`` lerobot-eval ran with).
+    (the ``--seed`` lerobot-eval ran with). The object is drawn as its outline at its reset yaw
+    when ``object_half_size_m`` (the env config's) is given, else as its centre; the decoded grasp
+    as an oriented gripper when the overlay's ``.npz`` holds ``decoded_yaw_rad`` (a yaw-predicting
+    policy's), else as a point.
     """
     by_seed = {r["seed"]: r for r in episodes}
     out = []
@@ -221,12 +246,16 @@ def compose_overlays(eval_dir: Path, episodes: list[dict], workspace: Workspace,
         if not npz.exists() or rec is None:
             break
         d = np.load(npz)
-        tx, ty, _ = rec["target_pose"]
+        tx, ty, tyaw = rec["target_pose"]
         path = eval_dir / f"report_overlay_{i}.png"
         verdict = "lifted" if rec["is_success"] else ("reached" if rec["is_reached"] else "missed")
+        if rec.get("yaw_error_deg") is not None:
+            verdict += f", yaw error {rec['yaw_error_deg']:.1f} deg"
+        decoded_yaw = float(d["decoded_yaw_rad"]) if "decoded_yaw_rad" in d.files else None
         save_map_overlay(
             path, d["image"].astype(np.float32), d["map"], workspace, decoded_xy=tuple(d["decoded_xy"]),
-            true_xy=(tx, ty), title=f"episode {i}: {verdict}",
+            true_xy=(tx, ty), title=f"episode {i}: {verdict}", decoded_yaw_rad=decoded_yaw, true_yaw_rad=tyaw,
+            true_half_size_m=None if object_half_size_m is None else tuple(object_half_size_m[:2]),
         )
         out.append(path)
     return out
@@ -234,6 +263,7 @@ def compose_overlays(eval_dir: Path, episodes: list[dict], workspace: Workspace,
 
 __all__ = [
     "EVAL_SEED",
+    "YAW_ERROR_KEYS",
     "REPO_ROOT",
     "cli_value",
     "compose_overlays",

@@ -65,43 +65,135 @@ def _workspace_from_dataset(ds) -> Workspace:
     return env.workspace
 
 
-def save_map_overlay(
-    path: str | Path,
+# The open fingers' span (2 x ``lerobot_eam.envs.scene.FINGER_MAX_OPENING_M``, not imported: that
+# module imports mujoco) and a finger pad's width, metres: the size the decoded gripper is drawn at.
+GRIPPER_OPENING_M = 0.08
+FINGER_WIDTH_M = 0.02
+
+
+def world_to_pixel_affine(workspace: Workspace, points_xy_m) -> np.ndarray:
+    """Base-frame points (N, 2) [x, y] in metres -> (N, 2) continuous pixel [row, col].
+
+    The affine map :meth:`Workspace.world_to_pixel` defines, read off it at the workspace centre
+    and two points inside, so that shapes reaching past the workspace edge (a gripper drawn at an
+    object near it) can be drawn; inside the workspace it equals ``world_to_pixel``.
+    """
+    cx, cy = workspace.center_m
+    d = 0.25 * min(workspace.size_m)
+    p0 = np.array(workspace.world_to_pixel(cx, cy))
+    jac = np.stack([np.array(workspace.world_to_pixel(cx + d, cy)) - p0,
+                    np.array(workspace.world_to_pixel(cx, cy + d)) - p0], axis=1) / d
+    pts = np.asarray(points_xy_m, dtype=np.float64).reshape(-1, 2)
+    return p0 + (pts - [cx, cy]) @ jac.T
+
+
+def gripper_segments_px(workspace: Workspace, xy_m: tuple[float, float], yaw_rad: float,
+                        opening_m: float = GRIPPER_OPENING_M, finger_width_m: float = FINGER_WIDTH_M) -> dict:
+    """A parallel-jaw grasp at base-frame ``xy_m`` and TCP yaw ``yaw_rad`` as pixel segments.
+
+    Returns ``{"fingers": [(2, 2), (2, 2)], "closing": (2, 2)}``, each segment's two ends as
+    [row, col]: the finger bars lie along the TCP's x axis at +-``opening_m / 2`` along its y axis
+    (the fingers close along the TCP y axis, across the grasped side); the closing line joins the
+    finger centres. In the image a yaw ``psi`` lies at ``psi + 90 deg - camera_yaw``
+    counter-clockwise from image right (image up is base +x at camera yaw 0).
+    """
+    c = np.asarray(xy_m, dtype=np.float64)
+    along = np.array([np.cos(yaw_rad), np.sin(yaw_rad)])  # TCP x axis, base frame
+    across = np.array([-along[1], along[0]])  # TCP y axis: the closing direction
+    ends = [c + k * 0.5 * opening_m * across for k in (-1.0, 1.0)]
+    fingers = [world_to_pixel_affine(workspace, [e - 0.5 * finger_width_m * along, e + 0.5 * finger_width_m * along])
+               for e in ends]
+    return {"fingers": fingers, "closing": world_to_pixel_affine(workspace, ends)}
+
+
+def box_outline_px(workspace: Workspace, xy_m: tuple[float, float], yaw_rad: float,
+                   half_size_m: tuple[float, float]) -> np.ndarray:
+    """The footprint of a box (half sizes along its own x, y) at ``xy_m`` with yaw ``yaw_rad``:
+    (5, 2) [row, col], a closed polygon."""
+    hx, hy = half_size_m
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy], [hx, hy]])
+    rot = np.array([[c, -s], [s, c]])
+    return world_to_pixel_affine(workspace, np.asarray(xy_m) + corners @ rot.T)
+
+
+def _display_map(map_logits) -> np.ndarray:
+    """An (H, W) or (K, H, W) (K grasp-angle channels) map as one (H, W) map, min-max scaled:
+    the max over K (the best angle's score per pixel)."""
+    m = np.asarray(map_logits, dtype=np.float64)
+    if m.ndim == 3:
+        m = m.max(axis=0)
+    if m.ndim != 2:
+        raise ValueError(f"map_logits must be (H, W) or (K, H, W), got shape {m.shape}")
+    return (m - m.min()) / (np.ptp(m) + 1e-12)
+
+
+def draw_map_overlay(
     image,
     map_logits,
     workspace: Workspace,
     decoded_xy: tuple[float, float] | None = None,
     true_xy: tuple[float, float] | None = None,
     title: str | None = None,
-) -> Path:
-    """Three panels: the input image, the predicted action map, and the map over the image with the
-    decoded grasp point (cyan x) and, if known, the true object centre (white circle).
-
-    ``map_logits`` is (H, W); it is shown min-max scaled (only its argmax matters).
-    """
+    decoded_yaw_rad: float | None = None,
+    true_yaw_rad: float | None = None,
+    true_half_size_m: tuple[float, float] | None = None,
+):
+    """The figure :func:`save_map_overlay` saves (open; the caller closes it)."""
     img = _to_hwc_uint8(image)
-    m = np.asarray(map_logits, dtype=np.float64)
-    m = (m - m.min()) / (np.ptp(m) + 1e-12)
+    m = _display_map(map_logits)
     fig, axes = plt.subplots(1, 3, figsize=(7.5, 2.8))
     axes[0].imshow(img)
     axes[0].set_title("input", fontsize=9)
     axes[1].imshow(m, cmap="viridis")
-    axes[1].set_title("action map", fontsize=9)
+    axes[1].set_title("action map" + (" (max over angles)" if np.ndim(map_logits) == 3 else ""), fontsize=9)
     axes[2].imshow(img)
     axes[2].imshow(m, cmap="viridis", alpha=0.55)
     if decoded_xy is not None:
         r, c = workspace.world_to_pixel(*decoded_xy)
         for ax in axes[1:]:
             ax.plot(c, r, "x", color="cyan", markersize=10, mew=2)
+            if decoded_yaw_rad is not None:
+                seg = gripper_segments_px(workspace, decoded_xy, decoded_yaw_rad)
+                for bar in seg["fingers"]:
+                    ax.plot(bar[:, 1], bar[:, 0], "-", color="cyan", lw=2.5, gid="finger")
+                ax.plot(seg["closing"][:, 1], seg["closing"][:, 0], "--", color="cyan", lw=1, gid="closing")
     if true_xy is not None:
-        r, c = workspace.world_to_pixel(*true_xy)
-        axes[2].plot(c, r, "o", mfc="none", mec="white", markersize=10, mew=1.5)
-    axes[2].set_title("decoded (x)" + (" / true (o)" if true_xy is not None else ""), fontsize=9)
+        if true_yaw_rad is not None and true_half_size_m is not None:
+            box = box_outline_px(workspace, true_xy, true_yaw_rad, true_half_size_m)
+            axes[2].plot(box[:, 1], box[:, 0], "-", color="white", lw=1.2, gid="true_object")
+        else:
+            r, c = workspace.world_to_pixel(*true_xy)
+            axes[2].plot(c, r, "o", mfc="none", mec="white", markersize=10, mew=1.5, gid="true_object")
+    decoded = "decoded (x" + (", gripper" if decoded_yaw_rad is not None else "") + ")"
+    true = " / true (" + ("outline" if true_yaw_rad is not None and true_half_size_m is not None else "o") + ")"
+    axes[2].set_title(decoded + (true if true_xy is not None else ""), fontsize=9)
+    h, w = m.shape
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
+        ax.set_xlim(-0.5, w - 0.5)  # shapes reaching past the image edge must not rescale it
+        ax.set_ylim(h - 0.5, -0.5)
     if title:
         fig.suptitle(title, fontsize=9)
+    return fig
+
+
+def save_map_overlay(path: str | Path, image, map_logits, workspace: Workspace, decoded_xy: tuple[float, float] | None = None,
+                     true_xy: tuple[float, float] | None = None, title: str | None = None, decoded_yaw_rad: float | None = None,
+                     true_yaw_rad: float | None = None, true_half_size_m: tuple[float, float] | None = None) -> Path:
+    """Three panels: the input image, the predicted action map, and the map over the image with the
+    decoded grasp point (cyan x) and, if known, the true object (white: its outline when its yaw
+    and half sizes are given, else a circle at its centre).
+
+    ``map_logits`` is (H, W) or (K, H, W) with K grasp-angle channels (shown: the max over K),
+    min-max scaled (only its argmax matters). With ``decoded_yaw_rad`` (base frame, rad) the
+    decoded grasp is drawn as an oriented parallel-jaw gripper (:func:`gripper_segments_px`: two
+    finger bars and the dashed closing line). ``true_half_size_m``: the object's half sizes along
+    its own x, y, metres. All positions go through ``workspace``'s pixel <-> world mapping.
+    """
+    fig = draw_map_overlay(image, map_logits, workspace, decoded_xy, true_xy, title, decoded_yaw_rad, true_yaw_rad,
+                           true_half_size_m)
     return save_figure(fig, path, dpi=90)
 
 

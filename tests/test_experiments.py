@@ -12,7 +12,7 @@ from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
-from lerobot_eam.experiments.tables import METRIC_LABELS, grasp_error_mm, summarize
+from lerobot_eam.experiments.tables import METRIC_LABELS, grasp_error_mm, load_runs, summarize, yaw_error_samples
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO_ROOT / "configs" / "experiments").glob("*.json"))
@@ -309,6 +309,35 @@ def test_grasp_error_is_the_median_tcp_to_centre_distance_of_the_evaluated_seeds
     assert row["grasp_err_mm"]["mean"] == pytest.approx(5.0)
     table = (exp / "table.md").read_text()
     assert METRIC_LABELS["grasp_err_mm"] in table and "| 5.0 | 1/2 x 50 |" in table
+
+
+def test_runs_with_and_without_yaw_errors_aggregate_and_only_the_measured_ones_are_plotted(tmp_path):
+    """An old run JSON (no yaw errors) beside a new one: rates over both, the yaw medians over the new
+    one only, a yaw column and a distribution plot of the new one's episodes."""
+    cfg = parse_config(tiny_config("yaw"))
+    exp = tmp_path / "yaw"
+    (exp / "runs").mkdir(parents=True)
+    old = _synthetic_run(0, 90.0, 80.0, 100.0)
+    new = _synthetic_run(1, 94.0, 84.0, 100.0)
+    new["tests"]["vertical"].update({"yaw_error_deg": [2.0, 4.0, None], "cmd_yaw_error_deg": [1.0, 3.0, None],
+                                     "median_yaw_error_deg": 3.0, "median_cmd_yaw_error_deg": 2.0})
+    for run in (old, new):
+        (exp / "runs" / f"{run['run_id']}.json").write_text(json.dumps(run))
+    out = write_report(cfg, exp)
+    (row,) = out["rows"]
+    assert row["is_reached"]["n"] == 2 and row["yaw_err_deg"] == {"n": 1, "mean": 3.0, "std": 0.0, "min": 3.0, "max": 3.0}
+    assert row["cmd_yaw_err_deg"]["mean"] == 2.0
+    assert yaw_error_samples(cfg, load_runs(exp)) == {("rect2", "unet", "vertical"): {"yaw_error_deg": [2.0, 4.0],
+                                                                                     "cmd_yaw_error_deg": [1.0, 3.0]}}
+    table = (exp / "table.md").read_text()
+    assert METRIC_LABELS["yaw_err_deg"] in table and "| 3.0 | 2.0 |" in table
+    assert exp / "yaw_errors.png" in out["plots"] and (exp / "yaw_errors.png").read_bytes()[:4] == b"\x89PNG"
+
+    (exp / "runs" / f"{new['run_id']}.json").unlink()  # only the old run: as published before yaw errors
+    (exp / "yaw_errors.png").unlink()
+    out = write_report(cfg, exp)
+    assert out["rows"][0]["yaw_err_deg"]["n"] == 0 and METRIC_LABELS["yaw_err_deg"] not in (exp / "table.md").read_text()
+    assert not (exp / "yaw_errors.png").exists()
 
 
 def test_summarize_ignores_unmeasured_values():

@@ -124,3 +124,20 @@ def test_eval_metrics_count_the_logged_episodes_of_the_evaluated_seeds(tmp_path)
     assert m["pc_success_lerobot"] == 50.0
     with pytest.raises(RuntimeError, match="expected 4"):
         evaluated_episodes(tmp_path, seed=1000, n_episodes=4)
+    assert m["yaw_error_deg"] is None and m["median_yaw_error_deg"] is None  # a log from before yaw errors
+
+
+def test_eval_metrics_report_the_yaw_errors_per_episode_and_their_medians(tmp_path):
+    from lerobot_eam.lerobot_cli import eval_metrics
+
+    (tmp_path / "eval_info.json").write_text(json.dumps({"overall": {"pc_success": 50.0, "eval_s": 3.0}}))
+    flags = {"is_reached": True, "is_success": True, "is_aimed": True}
+    episodes = [
+        {"seed": 1000, **flags, "yaw_error_deg": 4.0, "cmd_yaw_error_deg": 1.0},
+        {"seed": 1001, **flags, "yaw_error_deg": 30.0, "cmd_yaw_error_deg": 2.0},
+        {"seed": 1002, **flags, "yaw_error_deg": 6.0, "cmd_yaw_error_deg": 9.0},
+        {"seed": 1003, **flags, "yaw_error_deg": None, "cmd_yaw_error_deg": None},  # never closed
+    ]
+    m = eval_metrics(tmp_path, episodes)
+    assert m["yaw_error_deg"] == [4.0, 30.0, 6.0, None] and m["cmd_yaw_error_deg"] == [1.0, 2.0, 9.0, None]
+    assert (m["median_yaw_error_deg"], m["median_cmd_yaw_error_deg"]) == (6.0, 2.0)

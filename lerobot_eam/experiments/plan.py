@@ -39,7 +39,7 @@ from lerobot_eam.lerobot_cli import EVAL_SEED, env_fields, train_command
 SCENE_SEED = 50_000  # map analyses render scenes from seeds SCENE_SEED + i (disjoint from eval seeds)
 # Bumped when a run record gains a metric, so records without it are re-made (their training and
 # evaluations come from the caches where still valid).
-RUN_METRICS = ("is_reached", "is_success", "is_aimed")
+RUN_METRICS = ("is_reached", "is_success", "is_aimed", "yaw_error_deg")
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The figures of an experiment report: rates per test, map equivariance, cost.
+"""The figures of an experiment report: rates per test, yaw-error distributions, map equivariance, cost.
 
 Every figure is saved through :func:`lerobot_eam.viz.save_figure` (headless backend).
 """
@@ -10,7 +10,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.tables import METRIC_LABELS
+from lerobot_eam.experiments.tables import METRIC_LABELS, yaw_error_samples
 from lerobot_eam.viz import save_figure
 
 
@@ -50,6 +50,39 @@ def plot_rates(cfg: ExperimentConfig, rows: list[dict], metric: str, path: Path)
     fig.legend(handles, labels, fontsize=7, loc="lower right")
     fig.suptitle(f"{cfg.title}: {METRIC_LABELS[metric]}, mean ± std over replicates, dots min/max", fontsize=8)
     return save_figure(fig, path, dpi=100, rect=(0, 0.06, 1, 1))
+
+
+def plot_yaw_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> Path | None:
+    """Box plots of the per-episode yaw errors at the close (pooled over replicates), one panel per
+    test, one box per (training data, model); top row the TCP's error, bottom row the commanded
+    one; the dashed line is the test env's ``yaw_tolerance_deg``. None when no run carries yaw errors."""
+    samples = yaw_error_samples(cfg, runs)
+    if not samples:
+        return None
+    cells = [(d, m) for d in cfg.datasets for m in cfg.models]
+    rows = (("yaw_error_deg", "TCP yaw error deg"), ("cmd_yaw_error_deg", "commanded yaw error deg"))
+    fig, axes = plt.subplots(2, len(cfg.tests), figsize=(max(2.8, 0.5 * len(cells) + 1.2) * len(cfg.tests) + 0.6, 5.6),
+                             squeeze=False, sharey="row")
+    for col, t in enumerate(cfg.tests):
+        tol = cfg.test_env(cfg.datasets[0].name, t.name).yaw_tolerance_deg
+        for row, (key, ylabel) in enumerate(rows):
+            ax = axes[row, col]
+            data = [samples.get((d.name, m.name, t.name), {}).get(key, []) for d, m in cells]
+            # An empty cell keeps its slot (a zero-width box is not drawn), so boxes line up with labels.
+            ax.boxplot([v if v else [float("nan")] for v in data], widths=0.6, showfliers=True)
+            ax.axhline(tol, ls="--", color="red", lw=1, label=f"tolerance {tol:g} deg")
+            ax.set_xticks(range(1, len(cells) + 1))
+            ax.set_xticklabels([f"{d.display}\n{m.display}" if len(cfg.datasets) > 1 else m.display for d, m in cells],
+                               fontsize=7, rotation=15)
+            ax.set_ylim(bottom=0)
+            ax.grid(axis="y", alpha=0.3)
+            if row == 0:
+                ax.set_title(f"test: {t.display}", fontsize=9)
+            if col == 0:
+                ax.set_ylabel(ylabel, fontsize=8)
+    axes[0, -1].legend(fontsize=7)
+    fig.suptitle(f"{cfg.title}: yaw error at the close per episode (mod the grasp symmetry), all replicates", fontsize=8)
+    return save_figure(fig, path, dpi=100)
 
 
 def plot_equivariance(cfg: ExperimentConfig, eq_rows: list[dict], path: Path) -> Path:
@@ -103,4 +136,4 @@ def plot_cost(cfg: ExperimentConfig, rows: list[dict], timing: dict, path: Path)
     return save_figure(fig, path, dpi=100)
 
 
-__all__ = ["plot_cost", "plot_equivariance", "plot_rates"]
+__all__ = ["plot_cost", "plot_equivariance", "plot_rates", "plot_yaw_errors"]

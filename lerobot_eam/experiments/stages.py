@@ -24,6 +24,7 @@ from lerobot_eam.experiments.specs import ModelSpec, TestSpec
 from lerobot_eam.experiments.store import digest, locked, machine_info, read_json, write_json
 from lerobot_eam.lerobot_cli import (
     EPISODE_LOG,
+    YAW_ERROR_KEYS,
     compose_overlays,
     env_fields,
     eval_command,
@@ -98,9 +99,11 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
 
 
 def _logs_every_metric(log: Path) -> bool:
-    """Whether an episode log has every metric the runner reports (logs from before ``is_aimed`` existed do not)."""
+    """Whether an episode log has every metric the runner reports. Logs from before ``is_aimed`` or
+    the yaw errors existed do not, and their ``is_reached`` / ``is_aimed`` predate the yaw
+    condition, so such evaluations are redone."""
     records = seeded_episodes(log)
-    return bool(records) and all("is_aimed" in r for r in records)
+    return bool(records) and all(k in r for r in records for k in ("is_aimed", *YAW_ERROR_KEYS))
 
 
 def eval_env(model: ModelSpec, env: PandaGraspConfig, checkpoint: Path) -> PandaGraspConfig:
@@ -146,7 +149,8 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
         # rewrite its overlays while they are being composed.
         episodes = evaluated_episodes(eval_dir, seed, n)
         metrics = eval_metrics(eval_dir, episodes)
-        overlays = compose_overlays(eval_dir, episodes, env.workspace, OVERLAYS_PER_EVAL, start_seed=seed) if eam else []
+        overlays = compose_overlays(eval_dir, episodes, env.workspace, OVERLAYS_PER_EVAL, start_seed=seed,
+                                    object_half_size_m=env.object_half_size_m) if eam else []
     return {
         "env": env_fields(env),
         **metrics,

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.lerobot_cli import EPISODE_LOG, env_fields, seeded_episodes
+from lerobot_eam.lerobot_cli import EPISODE_LOG, YAW_ERROR_KEYS, env_fields, seeded_episodes
 
 logger = logging.getLogger(__name__)
 
@@ -23,6 +23,8 @@ METRIC_LABELS = {
     "is_aimed": "is_aimed % (commanded grasp point in grasp region)",
     "is_success": "is_success % (lifted and held)",
     "grasp_err_mm": "grasp error mm (median TCP-to-object-centre at close)",
+    "yaw_err_deg": "yaw error deg (median, TCP vs object at close)",
+    "cmd_yaw_err_deg": "commanded yaw error deg (median, vs object at reset)",
 }
 REUSED_NOTE = (
     "\\* at least one replicate's checkpoint came from the shared cache (trained by an earlier invocation or "
@@ -30,10 +32,18 @@ REUSED_NOTE = (
     "when it was trained (the run JSONs hold the machine and thread count of each training)."
 )
 YAW_NOTE = (
-    "EAM predicts (x, y) only and grasps with a fixed yaw of 0 (gripper fingers closing across the "
-    "vertical rectangle's short side). A rotated rectangle can therefore be *reached* (the thesis' metric: "
-    "TCP inside the grasp region when the gripper closes) and still not be lifted: under rotation, "
-    "is_success measures that fixed-yaw limitation, not the accuracy of the map."
+    "Rows without yaw errors come from evaluations that predate the yaw condition of is_reached / is_aimed: "
+    "EAM predicted (x, y) only and "
+    "grasped with a fixed yaw of 0 (gripper fingers closing across the vertical rectangle's short side). A rotated "
+    "rectangle could therefore be *reached* (the thesis' metric: TCP inside the grasp region when the gripper "
+    "closes) and still not be lifted: under rotation, is_success measures that fixed-yaw limitation, not the "
+    "accuracy of the map."
+)
+YAW_METRIC_NOTE = (
+    "is_reached and is_aimed also require the grasp yaw (the TCP's, resp. the commanded one) within the env's "
+    "`yaw_tolerance_deg` of the object's, modulo its grasp symmetry (a half turn for the rectangle, a quarter "
+    "turn for the cube): a fixed-yaw policy on rotated objects is reached / aimed only where the rotation is "
+    "within the tolerance. Yaw errors: median over a replicate's episodes, then summarized over replicates."
 )
 
 
@@ -108,6 +118,9 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     # Logged since the metric exists; older evaluations show a dash.
                     "is_aimed": summarize(e.get("is_aimed_pct") for e in evals),
                     "grasp_err_mm": summarize(grasp_error_mm(e) for e in evals),
+                    # Medians per evaluation; evaluations from before the yaw errors were logged show a dash.
+                    "yaw_err_deg": summarize(e.get("median_yaw_error_deg") for e in evals),
+                    "cmd_yaw_err_deg": summarize(e.get("median_cmd_yaw_error_deg") for e in evals),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
                     "train_reused": any(r["model"].get("reused") for r in cell),
@@ -118,6 +131,22 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "thesis_source": (ref or ref_s).source if (ref or ref_s) else None,
                 })
     return rows
+
+
+def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict]) -> dict[tuple[str, str, str], dict[str, list[float]]]:
+    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`),
+    pooled over replicates; episodes whose gripper never closed and runs from before the errors
+    were logged contribute nothing (a cell without any is left out)."""
+    out = {}
+    for d in cfg.datasets:
+        for m in cfg.models:
+            cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
+            for t in cfg.tests if cfg.evaluate else []:
+                evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
+                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in YAW_ERROR_KEYS}
+                if any(pooled.values()):
+                    out[(d.name, m.name, t.name)] = pooled
+    return out
 
 
 def aggregate_equivariance(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
@@ -176,8 +205,10 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         header = ["training data", "model", "test", METRIC_LABELS["is_reached"]]
         header += ["thesis %"] if has_thesis else []
         show_err = any(r["grasp_err_mm"]["n"] for r in rows)
+        show_yaw = any(r["yaw_err_deg"]["n"] or r["cmd_yaw_err_deg"]["n"] for r in rows)
         header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"]]
         header += [METRIC_LABELS["grasp_err_mm"]] if show_err else []
+        header += [METRIC_LABELS["yaw_err_deg"], METRIC_LABELS["cmd_yaw_err_deg"]] if show_yaw else []
         header += ["replicates x episodes"]
         header += ["train s / run"] if show_train else []
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -191,6 +222,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
                                                                        if r["thesis_is_success"] is not None else "–"))
             cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"])]
             cells += [fmt_stat(r["grasp_err_mm"])] if show_err else []
+            cells += [fmt_stat(r["yaw_err_deg"]), fmt_stat(r["cmd_yaw_err_deg"])] if show_yaw else []
             cells.append(reps_cell)
             if show_train:
                 cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
@@ -244,7 +276,10 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     lines += [f"- **{d.display}**: {d.num_locations} locations x {d.grasps_per_location} grasp(s), env `{json.dumps(env_fields(d.env))}`, "
               f"seeds {d.seed}..{d.seed + cfg.replicates - 1}" for d in cfg.datasets]
     notes = list(cfg.notes)
-    if cfg.evaluate and any(m.policy == "eam" for m in cfg.models):
+    yaw_judged = [r["yaw_err_deg"]["n"] > 0 for r in rows if r["is_reached"]["n"]]
+    if yaw_judged and any(yaw_judged):
+        notes.append(YAW_METRIC_NOTE)
+    if cfg.evaluate and any(m.policy == "eam" for m in cfg.models) and yaw_judged and not all(yaw_judged):
         notes.append(YAW_NOTE)
     if notes:
         lines += ["", "Notes:", ""] + [f"- {n}" for n in notes]
@@ -266,4 +301,5 @@ __all__ = [
     "load_runs",
     "render_table",
     "summarize",
+    "yaw_error_samples",
 ]
