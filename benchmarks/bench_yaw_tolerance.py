@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from lerobot_eam.envs.configuration import PandaGraspConfig  # noqa: E402
-from lerobot_eam.envs.panda_grasp import PandaGraspEnv, wrap_half_turn  # noqa: E402
+from lerobot_eam.envs.panda_grasp import NOT_CLOSED, PandaGraspEnv, wrap_half_turn  # noqa: E402
 from lerobot_eam.envs.scene import FINGER_MAX_OPENING_M  # noqa: E402
 from lerobot_eam.expert import ScriptedGraspExpert  # noqa: E402
 
@@ -57,7 +57,8 @@ def run_offset(env: PandaGraspEnv, offset_deg: float, episodes: int, seed0: int)
             if terminated or truncated:
                 break
         lifted += success
-        errors.append(info["yaw_error_deg"])
+        if info["yaw_error_deg"] != NOT_CLOSED:
+            errors.append(info["yaw_error_deg"])
     return lifted, errors
 
 
@@ -80,7 +81,7 @@ def main() -> None:
             lifted, errors = run_offset(env, delta, args.episodes, args.seed)
             extent = extent_across_fingers_m(hx, hy, math.radians(delta))
             n = args.episodes
-            tqdm.write(f"| {obj} | {delta:g} | {lifted}/{n} ({100 * lifted / n:.0f} %) | {np.nanmedian(errors):.1f} | "
+            tqdm.write(f"| {obj} | {delta:g} | {lifted}/{n} ({100 * lifted / n:.0f} %) | {np.median(errors) if errors else float("nan"):.1f} | "
                        f"{100 * extent:.1f} | {'yes' if extent < OPEN_SPAN_M else 'no'} |")
         env.close()
     print(f"wall time {time.time() - t0:.0f} s")

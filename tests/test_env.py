@@ -10,7 +10,7 @@ from conftest import red_mask
 
 import lerobot_eam  # noqa: F401  (registers the gym id)
 from lerobot_eam.envs.configuration import PandaGraspConfig
-from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+from lerobot_eam.envs.panda_grasp import NOT_CLOSED, PandaGraspEnv
 
 # Cube centres at the workspace centre and near each corner (the 4 cm cube must fit inside).
 CORNER_INSET_M = 0.03
@@ -150,12 +150,12 @@ def test_a_cube_grasp_a_quarter_turn_off_is_the_same_grasp(cube_env):
     assert info["is_aimed"] is True and info["is_reached"] is True
 
 
-def test_yaw_errors_are_nan_until_the_gripper_closes_and_logged_per_episode(tmp_path):
+def test_yaw_errors_are_unset_until_the_gripper_closes_and_logged_per_episode(tmp_path):
     log = tmp_path / "episodes.jsonl"
     env = PandaGraspEnv(PandaGraspConfig(object="rect", live_camera=False, episode_log=str(log)))
     try:
         _, info = env.reset(seed=0, options={"target_pose": [0.5, 0.0, 0.4]})
-        assert math.isnan(info["yaw_error_deg"]) and math.isnan(info["cmd_yaw_error_deg"])
+        assert info["yaw_error_deg"] == NOT_CLOSED and info["cmd_yaw_error_deg"] == NOT_CLOSED
         info = _close_on(env, [0.5, 0.0, 0.4], [0.5, 0.0, 0.02, 0.4 + math.radians(12.0)])
         env.reset(seed=1)
         env.step(np.array([0.5, 0.0, 0.2, 0.0, 0.0], np.float32))  # an episode that never closes

@@ -38,6 +38,9 @@ from lerobot_eam.envs.scene import (  # noqa: E402
 ACTION_Z_RANGE_M = (0.01, 0.45)
 ACTION_XY_MARGIN_M = 0.05
 SETTLE_STEPS = 50  # physics steps at reset so that objects rest on the table
+# The yaw errors of ``info`` before the gripper closes: a float (vector envs batch info by type) that
+# no error takes, not NaN (NaN != NaN would fail gymnasium's determinism check of ``info``).
+NOT_CLOSED = -1.0
 
 
 def wrap_half_turn(angle_rad: float) -> float:
@@ -59,8 +62,8 @@ def yaw_from_quat(quat_wxyz: np.ndarray) -> float:
 
 
 def _rounded_or_none(value: float, digits: int = 3) -> float | None:
-    """``value`` rounded for a JSON log, None for NaN (JSON has no NaN)."""
-    return None if math.isnan(value) else round(float(value), digits)
+    """A yaw error rounded for the JSON log, None for :data:`NOT_CLOSED`."""
+    return None if value == NOT_CLOSED else round(float(value), digits)
 
 
 def _make_renderer(model: mujoco.MjModel, size_px: int) -> mujoco.Renderer:
@@ -95,8 +98,8 @@ class PandaGraspEnv(gym.Env):
         ``yaw_error_deg`` (the TCP's yaw against the target's current yaw at that moment) and
         ``cmd_yaw_error_deg`` (the commanded yaw against the target's reset yaw), both degrees in
         [0, period/2] modulo the target's
-        :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`, NaN until the
-        gripper closes; ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
+        :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`, and
+        :data:`NOT_CLOSED` until the gripper closes; ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
 
         Because of the yaw condition, a fixed-yaw grasp of a rotated rectangle is neither reached
         nor aimed once the rotation exceeds the tolerance, even with the TCP on the object's centre
@@ -288,8 +291,8 @@ class PandaGraspEnv(gym.Env):
         self._ever_success = False
         self._closed_at_xy: list[float] | None = None
         self._closed_cmd_xy: list[float] | None = None
-        self._yaw_error_deg = math.nan
-        self._cmd_yaw_error_deg = math.nan
+        self._yaw_error_deg = NOT_CLOSED
+        self._cmd_yaw_error_deg = NOT_CLOSED
         self._is_aimed = False
         self._steps = 0
         self._ik_error_m = 0.0
