@@ -197,11 +197,14 @@ def test_an_evaluation_logged_before_a_metric_existed_is_redone(tiny_run, capsys
     run = out / "tiny" / "runs" / "rect2__unet__r0.json"
     log = Path(json.loads(run.read_text())["tests"]["vertical"]["eval_dir"]) / "episodes.jsonl"
     records = [json.loads(line) for line in log.read_text().splitlines()]
-    log.write_text("".join(json.dumps({k: v for k, v in r.items() if k != "is_aimed"}) + "\n" for r in records))
+    # A log from before the yaw errors: its is_reached / is_aimed predate the yaw condition too.
+    stale = ("yaw_error_deg", "cmd_yaw_error_deg")
+    log.write_text("".join(json.dumps({k: v for k, v in r.items() if k not in stale}) + "\n" for r in records))
     run.unlink()  # the run must be re-made; its checkpoint is reused, its stale evaluation is not
     assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
-    assert all("is_aimed" in json.loads(line) for line in log.read_text().splitlines())
-    assert json.loads(run.read_text())["tests"]["vertical"]["is_aimed_pct"] is not None
+    assert all(set(stale) <= set(json.loads(line)) for line in log.read_text().splitlines())
+    evaluation = json.loads(run.read_text())["tests"]["vertical"]
+    assert evaluation["is_aimed_pct"] is not None and evaluation["median_yaw_error_deg"] is not None
 
 
 def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, tmp_path, capsys):

@@ -72,7 +72,14 @@ def test_lerobot_eval_runs_the_env_and_logs_reach_and_overlays(trained):
     recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     seeded = [r for r in recs if r["seed"] is not None]
     assert len(seeded) == 2 and all("is_reached" in r and "target_pose" in r for r in seeded)
+    # The policy's schedule always closes the gripper, so both yaw errors are measured, in [0, 90] deg.
+    assert all(0.0 <= r[k] <= 90.0 for r in seeded for k in ("yaw_error_deg", "cmd_yaw_error_deg"))
     assert sorted((out / "overlays").glob("overlay_*.png")), "no overlay written"
+    from lerobot_eam.lerobot_cli import compose_overlays
+
+    env = PandaGraspConfig(object="rect")
+    (redrawn,) = compose_overlays(out, seeded, env.workspace, count=1, object_half_size_m=env.object_half_size_m)
+    assert redrawn.read_bytes()[:4] == b"\x89PNG"
     assert list((out / "videos").rglob("*.mp4")), "LeRobot's own videos are missing"
 
 
