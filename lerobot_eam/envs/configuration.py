@@ -217,12 +217,6 @@ class PandaGraspConfig(WorkspaceConfig):
         return max(self.object_half_size_m[2], MIN_GRASP_HEIGHT_M)
 
     @property
-    def grasp_yaw_period_rad(self) -> float:
-        """Yaw period of the target's grasps, rad: a parallel-jaw grasp at yaw and yaw + pi is the
-        same grasp, and a cube's grasps also repeat every quarter turn."""
-        return math.pi / 2 if self.object == "cube" else math.pi
-
-    @property
     def schedule(self) -> GraspSchedule:
         """The expert's grasp schedule at this env's control rate."""
         return GraspSchedule().scaled_to_fps(self.fps)

@@ -64,10 +64,12 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             whose random offset can start the sigmoid map far from the targets; RESULTS.md,
             "Accuracy on sample sizes", reports what that did to G-CNN trainings.
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
-        loss: ``"l1_mse"`` (thesis Eq. 7.7), ``"peak_l1_mse"`` (the same error averaged separately
-            over the target's peak block and the rest, so the peak weighs as much as the broad
-            ramp: :func:`lerobot_eam.maps.eam_loss`) or ``"softmax_ce"`` (image-wide softmax,
-            Transporter).
+        loss: ``"peak_l1_mse"`` (default: the thesis' L1 + MSE averaged separately over the
+            target's peak block and the rest, so the peak, and with ``predict_yaw`` the angle
+            profile at the grasp pixel, weighs as much as the broad ramp:
+            :func:`lerobot_eam.maps.eam_loss`), ``"l1_mse"`` (thesis Eq. 7.7, one mean over the
+            map; RESULTS.md, "Accuracy on sample sizes", shows trainings it left without a peak)
+            or ``"softmax_ce"`` (image-wide softmax, Transporter).
         predict_yaw: decode the grasp yaw from the map's angle axis (thesis 9.2). ``False`` keeps
             the fixed-yaw head of the thesis (one map, yaw ``grasp_yaw_rad``), for comparison.
         num_angles: angle bins ``K`` over [0, 180) deg (``predict_yaw``). A G-CNN's rotations must
@@ -122,7 +124,7 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     padding_mode: str = "zeros"
     head_init: str = "prior"
     map_type: str = "gradient"
-    loss: str = "l1_mse"
+    loss: str = "peak_l1_mse"
     image_key: str = HOME_IMAGE_KEY
     label_key: str = ACTION
     predict_yaw: bool = True

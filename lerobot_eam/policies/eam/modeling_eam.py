@@ -310,8 +310,8 @@ class EAMPolicy(PreTrainedPolicy):
             stem = out / f"overlay_{self._overlays_written:04d}"
             decoded = tuple(float(v) for v in grasp[b, :2])
             yaw = float(grasp[b, 2]) if self.config.predict_yaw else None
-            save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b].amax(0).cpu(), self.workspace,
-                             decoded_xy=decoded)
+            save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b].cpu(), self.workspace,
+                             decoded_xy=decoded, decoded_yaw_rad=yaw)
             # The raw arrays, so a report can redraw the overlay with the true object from the env's log.
             np.savez_compressed(
                 stem.with_suffix(".npz"),
