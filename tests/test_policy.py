@@ -68,7 +68,7 @@ def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
     for init in ("prior", "default"):
         for seed in range(4):
             torch.manual_seed(1000 + seed)
-            policy = EAMPolicy(make_config(backbone=backbone, head_init=init))
+            policy = EAMPolicy(make_config(backbone=backbone, head_init=init, loss="l1_mse"))
             with torch.no_grad():
                 losses[init, seed] = float(policy.forward(batch)[0])
     target, _ = make_orientation_targets(policy.workspace, batch["action"][:, :2], batch["action"][:, 3], 8)

@@ -65,3 +65,11 @@ def threads_per_job(jobs: int) -> int:
 
 
 __all__ = ["digest", "locked", "machine_info", "read_json", "threads_per_job", "write_json"]
+
+
+def link_dataset(link: Path, root: str | Path) -> None:
+    """Point ``link`` at the dataset ``root`` (relative symlink); a real directory there is kept."""
+    if link.is_symlink() or not link.exists():  # a directory there is an older main job's dataset
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.unlink(missing_ok=True)
+        link.symlink_to(os.path.relpath(root, link.parent))
