@@ -7,6 +7,7 @@ and their exactness, :mod:`.groups` for the group conventions.
 
 from .groups import Group, from_name
 from .layers import (
+    BlurPool2d,
     ChannelBlockPool,
     EquivariantModule,
     FieldMaxPool2d,
@@ -16,6 +17,9 @@ from .layers import (
     GroupConv,
     GroupPool,
     LiftingConv,
+    LowPass2d,
+    ReLULowPass,
+    binomial_kernel,
     export_module,
     group_filter_basis,
     steerable_basis,
@@ -23,6 +27,7 @@ from .layers import (
 from .unet import EAMBackbone, count_parameters, default_base_width, describe_backbone, make_backbone
 
 __all__ = [
+    "BlurPool2d",
     "ChannelBlockPool",
     "EAMBackbone",
     "EquivariantModule",
@@ -34,6 +39,9 @@ __all__ = [
     "GroupConv",
     "GroupPool",
     "LiftingConv",
+    "LowPass2d",
+    "ReLULowPass",
+    "binomial_kernel",
     "count_parameters",
     "default_base_width",
     "describe_backbone",

@@ -472,3 +472,93 @@ class FieldUpsample(nn.Upsample):
 
     def export(self) -> nn.Upsample:
         return nn.Upsample(scale_factor=2, mode=self.mode, align_corners=self.align_corners).eval()
+
+
+# ---------------------------------------------------------------------------------------------
+# anti-aliasing (plain torch; D4-symmetric kernels, so exact under rot90 and mirrors)
+# ---------------------------------------------------------------------------------------------
+def binomial_kernel(taps: int) -> torch.Tensor:
+    """Normalised 1-D binomial kernel (row ``taps - 1`` of Pascal's triangle), float32: a sampled Gaussian
+    of variance ``(taps - 1) / 4`` px^2 whose separable 2-D product is symmetric under the square's
+    rotations and flips."""
+    if not isinstance(taps, int) or taps < 2:
+        raise ValueError(f"a binomial kernel needs an int >= 2 taps, got {taps!r}")
+    k = torch.tensor([math.comb(taps - 1, i) for i in range(taps)], dtype=torch.float32)
+    return k / k.sum()
+
+
+class _SeparableBinomial(nn.Module):
+    """Depthwise separable binomial filter with a given stride and symmetric padding (shared machinery)."""
+
+    def __init__(self, taps: int, stride: int, pad_px: int, padding_mode: str) -> None:
+        super().__init__()
+        check_padding_mode(padding_mode)
+        self.taps, self.stride, self.pad_px, self.padding_mode = taps, stride, pad_px, padding_mode
+        self.register_buffer("kernel", binomial_kernel(taps), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c = x.shape[1]
+        kx = self.kernel.to(x.dtype).view(1, 1, 1, -1).expand(c, 1, 1, self.taps)
+        p = self.pad_px
+        if p:
+            mode = "constant" if self.padding_mode == "zeros" else self.padding_mode
+            x = F.pad(x, [p, p, p, p], mode=mode)
+        x = F.conv2d(x, kx, stride=(1, self.stride), groups=c)
+        return F.conv2d(x, kx.transpose(-1, -2), stride=(self.stride, 1), groups=c)
+
+    def export(self) -> nn.Module:
+        return copy.deepcopy(self).eval()
+
+    def extra_repr(self) -> str:
+        return f"taps={self.taps}, stride={self.stride}, padding_mode={self.padding_mode}"
+
+
+class LowPass2d(_SeparableBinomial):
+    """'Same'-size binomial low-pass per channel (odd ``taps``, default 3: ``[1, 2, 1] / 4`` per axis).
+
+    Placed after a ReLU it removes part of the high frequencies the rectification creates, which a
+    k x k grid filter cannot rotate by 45 degrees; the kernel is D4-symmetric and the padding follows
+    ``padding_mode``, so it commutes exactly with rot90 and mirrors.
+    """
+
+    def __init__(self, taps: int = 3, padding_mode: str = "zeros") -> None:
+        if not isinstance(taps, int) or taps < 3 or taps % 2 == 0:
+            raise ValueError(f"LowPass2d needs an odd number of taps >= 3, got {taps!r}")
+        super().__init__(taps, 1, taps // 2, padding_mode)
+
+
+class ReLULowPass(nn.Module):
+    """ReLU followed by :class:`LowPass2d`: one module, so a block's parameter names do not move."""
+
+    def __init__(self, taps: int = 3, padding_mode: str = "zeros") -> None:
+        super().__init__()
+        self.relu = nn.ReLU()
+        self.lowpass = LowPass2d(taps, padding_mode)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.lowpass(self.relu(x))
+
+    def export(self) -> nn.Module:
+        return copy.deepcopy(self).eval()
+
+
+class BlurPool2d(_SeparableBinomial):
+    """Anti-aliased x2 down-sampling: binomial low-pass (even ``taps``, default 4: ``[1, 3, 3, 1] / 8``)
+    evaluated at stride 2 (Zhang 2019, "Making convolutional networks shift-invariant again").
+
+    Output pixel ``i`` averages the input around ``2 i + 0.5`` px, the centre of the 2x2 cell a
+    max pool would read, so on even H, W the sampling grid maps onto itself under rot90 and
+    mirrors (exactly equivariant, like :class:`FieldMaxPool2d`). Unlike a 2x2 max it does not pass
+    frequencies above the coarse grid's Nyquist limit, which is what keeps 45-degree rotations of
+    the coarse levels meaningful. Refuses odd sizes.
+    """
+
+    def __init__(self, taps: int = 4, padding_mode: str = "zeros") -> None:
+        if not isinstance(taps, int) or taps < 2 or taps % 2:
+            raise ValueError(f"BlurPool2d needs an even number of taps >= 2 (centred between pixels), got {taps!r}")
+        super().__init__(taps, 2, taps // 2 - 1, padding_mode)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] % 2 or x.shape[-2] % 2:
+            raise ValueError(f"BlurPool2d needs even H and W, got {tuple(x.shape[-2:])}")
+        return super().forward(x)

@@ -38,6 +38,7 @@ from torch import nn
 
 from .groups import Group, from_name
 from .layers import (
+    BlurPool2d,
     FieldMaxPool2d,
     FieldReLU,
     FieldUpsample,
@@ -46,6 +47,8 @@ from .layers import (
     GroupConv,
     GroupPool,
     LiftingConv,
+    LowPass2d,
+    ReLULowPass,
     check_padding_mode,
     export_module,
 )
@@ -96,6 +99,13 @@ class EAMBackbone(nn.Module):
         upsample: ``"bilinear"`` (``align_corners=False``) or ``"nearest"``.
         basis: filter parametrisation of the group convs (``"auto"``: free k x k taps when every
             rotation is a multiple of 90 degrees, the steerable ring basis otherwise, e.g. C8).
+        antialias: low-pass the resolution changes and the rectified features (default ``True``,
+            for every backbone so the plain UNet stays the same topology as the G-CNNs): 2x2 max
+            pooling becomes a ``[1, 3, 3, 1]`` binomial blur at stride 2 (:class:`BlurPool2d`), the x2
+            up-sampling is followed by a ``[1, 2, 1]`` low-pass, and every ReLU by one too
+            (:class:`ReLULowPass`). All kernels are D4-symmetric, so 90-degree rotations and mirrors
+            stay exact and ``export()`` stays exact; what it buys is a much smaller 45-degree error
+            of C8 / C16 (see the module docstring). ``False`` is the thesis' max-pool topology.
 
     Input (B, in_channels, H, W) float; output (B, 1, H, W) logits.
     """
@@ -111,6 +121,7 @@ class EAMBackbone(nn.Module):
         upsample: Literal["bilinear", "nearest"] = "bilinear",
         basis: FilterBasis = "auto",
         padding_mode: str = "zeros",
+        antialias: bool = True,
     ) -> None:
         super().__init__()
         group = _parse_name(name)
@@ -131,30 +142,38 @@ class EAMBackbone(nn.Module):
         self.base_width = base_width
         self.depth = depth
         self.kernel_size = kernel_size
+        if not isinstance(antialias, bool):
+            raise ValueError(f"antialias must be True or False, got {antialias!r}")
         self.padding_mode = padding_mode
+        self.antialias = antialias
         self.exported = False
         widths = [base_width * 2**level for level in range(depth + 1)]
         self.widths = widths
         k = kernel_size
+
+        def relu() -> nn.Module:
+            if antialias:
+                return ReLULowPass(3, padding_mode)
+            return nn.ReLU() if group is None else FieldReLU()
 
         def block(cin: int, cout: int, first: bool = False) -> nn.Sequential:
             if group is None:
                 return nn.Sequential(
                     nn.Conv2d(cin, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
-                    nn.ReLU(),
+                    relu(),
                     nn.Conv2d(cout, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
-                    nn.ReLU(),
+                    relu(),
                 )
             conv1 = LiftingConv if first else GroupConv
             return nn.Sequential(
                 conv1(cin, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
-                FieldReLU(),
+                relu(),
                 GroupConv(cout, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
-                FieldReLU(),
+                relu(),
             )
 
         self.encoders = nn.ModuleList(
@@ -163,8 +182,8 @@ class EAMBackbone(nn.Module):
         self.bottleneck = block(widths[depth - 1], widths[depth])
         # Deepest first, consuming the skip of the same level.
         self.decoders = nn.ModuleList([block(widths[lv + 1] + widths[lv], widths[lv]) for lv in reversed(range(depth))])
-        self.pool = FieldMaxPool2d()
-        self.up = FieldUpsample(upsample)
+        self.pool = BlurPool2d(4, padding_mode) if antialias else FieldMaxPool2d()
+        self.up = nn.Sequential(FieldUpsample(upsample), LowPass2d(3, padding_mode)) if antialias else FieldUpsample(upsample)
         head = nn.Conv2d(widths[0], 1, kernel_size=1)
         self.head = head if group is None else nn.Sequential(GroupPool(group, group_pool), head)
         if group is None:
@@ -261,7 +280,7 @@ class EAMBackbone(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"name={self.name}, in_channels={self.in_channels}, base_width={self.base_width}, depth={self.depth}, "
-            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, channels={self.channels}{', exported' if self.exported else ''}"
+            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, antialias={self.antialias}, channels={self.channels}{', exported' if self.exported else ''}"
         )
 
 
@@ -269,7 +288,7 @@ def make_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> EAMBackbone
     """Build a backbone by name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
 
     ``kwargs``: ``base_width``, ``depth`` (default 3), ``kernel_size`` (default 3), ``group_pool``,
-    ``upsample``, ``basis``, ``padding_mode`` (see :class:`EAMBackbone`).
+    ``upsample``, ``basis``, ``padding_mode``, ``antialias`` (see :class:`EAMBackbone`).
     """
     return EAMBackbone(name, in_channels=in_channels, **kwargs)
 
