@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lerobot_eam.backbones import (
+    BlurPool2d,
     EquivariantModule,
     FieldMaxPool2d,
     FieldReLU,
@@ -19,6 +20,9 @@ from lerobot_eam.backbones import (
     GroupConv,
     GroupPool,
     LiftingConv,
+    LowPass2d,
+    ReLULowPass,
+    binomial_kernel,
     count_parameters,
     describe_backbone,
     export_module,
@@ -221,6 +225,59 @@ def test_pointwise_and_resampling_layers_equivariant(name):
     x = torch.randn(2, 2 * g.order, 16, 16)
     for f in [FieldReLU(), FieldMaxPool2d(), FieldUpsample("bilinear"), FieldUpsample("nearest")]:
         _check_equivariant(f, g, x, in_regular=True, out_regular=True)
+
+
+@pytest.mark.parametrize("name", ["C4", "D4", "C8", "C16"])
+@pytest.mark.parametrize("padding_mode", ["zeros", "reflect", "circular"])
+def test_antialiasing_layers_exactly_equivariant(name, padding_mode):
+    g = from_name(name)
+    x = torch.randn(2, 2 * g.order, 16, 16)
+    for f in [BlurPool2d(4, padding_mode), BlurPool2d(6, padding_mode), LowPass2d(3, padding_mode),
+              LowPass2d(5, padding_mode), ReLULowPass(3, padding_mode)]:
+        _check_equivariant(f, g, x, in_regular=True, out_regular=True)
+
+
+def test_blurpool_halves_the_size_and_removes_the_nyquist_frequency():
+    # A checkerboard is pure Nyquist: a 2x2 max pool turns it into a flat 1, the anti-aliased pool
+    # into the flat mean 0 (away from the zero-padded border), i.e. it does not alias it into DC.
+    checker = (torch.arange(16)[:, None] + torch.arange(16)[None, :]) % 2 * 2.0 - 1.0
+    x = checker.expand(1, 1, 16, 16)
+    y = BlurPool2d()(x)
+    assert y.shape == (1, 1, 8, 8)
+    assert y[..., 1:-1, 1:-1].abs().max() < 1e-6
+    assert torch.equal(FieldMaxPool2d()(x), torch.ones(1, 1, 8, 8))
+    # a constant passes unchanged (normalised kernel), as does it through the same-size low-pass
+    ones = torch.ones(1, 2, 16, 16)
+    assert torch.allclose(BlurPool2d(4, "reflect")(ones), torch.ones(1, 2, 8, 8))
+    assert torch.allclose(LowPass2d(3, "replicate")(ones), ones)
+    assert torch.allclose(binomial_kernel(4), torch.tensor([1.0, 3.0, 3.0, 1.0]) / 8)
+
+
+def test_antialiasing_layers_refuse_bad_sizes_and_taps():
+    with pytest.raises(ValueError, match="even H and W"):
+        BlurPool2d()(torch.randn(1, 1, 9, 9))
+    with pytest.raises(ValueError, match="even number of taps"):
+        BlurPool2d(3)
+    with pytest.raises(ValueError, match="odd number of taps"):
+        LowPass2d(4)
+    with pytest.raises(ValueError, match="antialias"):
+        make_backbone("C8", antialias="yes")
+
+
+@pytest.mark.parametrize("name", ["C4", "D4", "C8", "C16"])
+@pytest.mark.parametrize("antialias", [True, False])
+def test_default_depth_backbone_exact_under_rot90_and_mirrors_and_exports_exactly(name, antialias):
+    g = from_name(name)
+    net = make_backbone(name, antialias=antialias)  # default depth 3
+    _train_steps(net, 2)
+    x = torch.randn(2, 3, 32, 32)
+    net.train()
+    with torch.no_grad():
+        _check_equivariant(net, g, x, in_regular=False, out_regular=False)
+    net.eval()
+    with torch.no_grad():
+        _check_equivariant(net, g, x, in_regular=False, out_regular=False)
+        assert rel_err(net.export()(x), net(x)) <= TOL
 
 
 def test_maxpool_2x2_exactly_rot90_equivariant_on_even_grid_only():
@@ -461,17 +518,29 @@ def test_c8_layers_nearly_equivariant_at_45_degrees():
 
 
 def test_c8_backbone_more_equivariant_at_45_degrees_than_plain_unet():
-    """Depth-2 backbones at init with the same channels: C8 about 0.4x the plain UNet's 45-degree error.
-
-    Measured (8 seeds, 64x64): C8 0.27, plain 0.65 at depth 2; at depth 3 the gap mostly closes
-    (C8 0.70, plain 0.79) because errors accumulate through ReLUs and the coarse 8x8 level.
-    """
+    """Depth-2 backbones at init with the same channels: C8 well below the plain UNet at 45 degrees."""
     c8 = mean_rotation_error(lambda: make_backbone("C8", depth=2))
     plain = mean_rotation_error(lambda: make_backbone("unet", depth=2))
     assert c8 < 0.6 * plain, (c8, plain)
     # at 90 degrees the same measurement is at the resampling floor for C8 only
     torch.manual_seed(0)
     assert rotation_error(make_backbone("C8", depth=2), math.pi / 2, 0) < 1e-3
+
+
+def test_antialiased_c8_at_default_depth_meets_the_45_degree_target():
+    """Issue 12's bar at the default depth 3: C8 (antialias, the default) about 0.3x the max-pool plain UNet.
+
+    Without anti-aliasing the resolution changes alias (2x2 max pool, ReLU harmonics on the 8x8
+    bottleneck) and C8 is barely better than the plain UNet; with it C8 is also clearly better
+    than a plain UNet with the same anti-aliasing.
+    """
+    c8 = mean_rotation_error(lambda: make_backbone("C8"))
+    c8_maxpool = mean_rotation_error(lambda: make_backbone("C8", antialias=False))
+    plain_maxpool = mean_rotation_error(lambda: make_backbone("unet", antialias=False))
+    plain = mean_rotation_error(lambda: make_backbone("unet"))
+    assert c8 <= 0.33 * plain_maxpool, (c8, plain_maxpool)
+    assert c8 < 0.6 * plain, (c8, plain)
+    assert c8 < 0.5 * c8_maxpool, (c8, c8_maxpool)
 
 
 def test_layers_accept_non_contiguous_inputs():

@@ -31,7 +31,8 @@ spatially to the field's base filter (and, for group convs, to its group axis), 
   (equal to the grid flip up to float64 rounding). A shallow C8 stack (lift, ReLU, group conv) is
   close to equivariant at 45 degrees and far closer than plain convs with the same channels
   (``tests/test_backbones.py`` asserts the bound); every further ReLU adds frequencies that a 3x3
-  grid cannot rotate, so the error of deep stacks grows (see :mod:`lerobot_eam.backbones.unet`).
+  grid cannot rotate, so the error of deep stacks grows unless the features are low-passed (see the
+anti-aliasing layers below and :mod:`lerobot_eam.backbones.unet`).
 
 Exactness of the other layers under rotations by multiples of 90 degrees and mirrors:
 
@@ -40,7 +41,18 @@ Exactness of the other layers under rotations by multiples of 90 degrees and mir
 * :class:`FieldMaxPool2d` (2x2, stride 2): exact on even-sized grids (the 2x2 tiling maps onto
   itself); on odd sizes the last row/column is dropped asymmetrically, so it refuses them;
 * :class:`FieldUpsample` x2: nearest is exact; bilinear with ``align_corners=False`` is exact up to
-  float rounding (its sampling positions and border clamping are mirror symmetric).
+  float rounding (its sampling positions and border clamping are mirror symmetric);
+* the anti-aliasing layers :class:`BlurPool2d` (binomial blur at stride 2, sampled at the 2x2
+  cell centres ``2 i + 0.5``, even H, W only), :class:`LowPass2d` and :class:`ReLULowPass`:
+  separable binomial kernels are D4-symmetric and the padding is symmetric, so exact (up to
+  float summation order) for every element, like the max pool.
+
+Anti-aliasing is what makes deep C8 stacks useful at 45 degrees: a 2x2 max pool and a ReLU pass
+frequencies above the (coarse) grid's Nyquist limit, which alias into patterns no grid filter can
+rotate by 45 degrees; blurring before sub-sampling and after each ReLU (Zhang 2019; escnn's
+``PointwiseMaxPoolAntialiased`` / ``PointwiseAvgPoolAntialiased`` do the same with a Gaussian)
+removes most of that. Binomial kernels were chosen over truncated Gaussians of similar width
+because they are short, exactly symmetric and sum to one in float32.
 
 Every module has ``export()`` returning an equivalent plain torch module (an ``nn.Conv2d`` with
 the expanded weight, an ``nn.BatchNorm2d`` with repeated statistics, ...), in eval mode, for

@@ -2,8 +2,8 @@
 
 One topology (the thesis' shallow UNet, Fig. 7.5) in two flavours:
 
-* ``"unet"``: plain CNN. Per level a block conv-BN-ReLU-conv-BN-ReLU; 2x2 max pool down;
-  bilinear x2 up, concatenation with the skip of the same level, block; a final 1x1 conv to one
+* ``"unet"``: plain CNN. Per level a block conv-BN-ReLU-conv-BN-ReLU; 2x2 down-sampling
+  (anti-aliased blur or max pool, see ``antialias`` below); bilinear x2 up, concatenation with the skip of the same level, block; a final 1x1 conv to one
   channel. Widths double per level: ``base_width * 2**l`` channels at level ``l`` and
   ``base_width * 2**depth`` in the bottleneck.
 * a group name (``"C4"``, ``"C8"``, ``"D4"``, ``"D2"``, ``"C2"``, ...): the same topology with a
@@ -21,11 +21,15 @@ Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot
 Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors hold on any
 size. H and W must be divisible by ``2**depth``.
 
-Non-grid angles (C8's 45 degrees) are only approximate, and the approximation degrades with depth:
-each ReLU adds frequencies the 3x3 grid cannot rotate, and the 8x8 bottleneck is coarse, so C8's
-advantage over the plain UNet at 45 degrees shrinks from depth 2 to depth 3 (RESULTS.md, "Backbones:
-equivariance at init", ``benchmarks/bench_equivariance.py``). Plain convs use He initialisation
-like the group convs, so both start from comparable activation scales.
+Non-grid angles (C8's 45 degrees) are only approximate. The filters rotate well; most of the
+error of a deep stack is made where the resolution changes and where ReLUs create harmonics above
+what the grid (at the coarse levels: a few pixels per object) can rotate. ``antialias=True`` (the
+default, for every backbone) therefore replaces the 2x2 max pool by a binomial blur at stride 2,
+low-passes the bilinear up-sampling and low-passes every ReLU's output (all D4-symmetric, so
+90-degree rotations and mirrors stay exact); ``antialias=False`` is the thesis' max-pool topology,
+where C8's 45-degree advantage over the plain UNet mostly vanishes at depth 3 (RESULTS.md,
+"Backbones: equivariance at init", ``benchmarks/bench_equivariance.py``). Plain convs use He
+initialisation like the group convs, so both start from comparable activation scales.
 """
 
 from __future__ import annotations
@@ -102,8 +106,8 @@ class EAMBackbone(nn.Module):
         antialias: low-pass the resolution changes and the rectified features (default ``True``,
             for every backbone so the plain UNet stays the same topology as the G-CNNs): 2x2 max
             pooling becomes a ``[1, 3, 3, 1]`` binomial blur at stride 2 (:class:`BlurPool2d`), the x2
-            up-sampling is followed by a ``[1, 2, 1]`` low-pass, and every ReLU by one too
-            (:class:`ReLULowPass`). All kernels are D4-symmetric, so 90-degree rotations and mirrors
+            up-sampling is followed by a ``[1, 2, 1]`` low-pass, and every ReLU by a
+            ``[1, 4, 6, 4, 1]`` one (:class:`ReLULowPass`). All kernels are D4-symmetric, so 90-degree rotations and mirrors
             stay exact and ``export()`` stays exact; what it buys is a much smaller 45-degree error
             of C8 / C16 (see the module docstring). ``False`` is the thesis' max-pool topology.
 
@@ -153,7 +157,7 @@ class EAMBackbone(nn.Module):
 
         def relu() -> nn.Module:
             if antialias:
-                return ReLULowPass(3, padding_mode)
+                return ReLULowPass(5, padding_mode)
             return nn.ReLU() if group is None else FieldReLU()
 
         def block(cin: int, cout: int, first: bool = False) -> nn.Sequential:
