@@ -2,8 +2,8 @@
 
 One topology (the thesis' shallow UNet, Fig. 7.5) in two flavours:
 
-* ``"unet"``: plain CNN. Per level a block conv-BN-ReLU-conv-BN-ReLU; 2x2 max pool down;
-  bilinear x2 up, concatenation with the skip of the same level, block; a final 1x1 conv to one
+* ``"unet"``: plain CNN. Per level a block conv-BN-ReLU-conv-BN-ReLU; 2x2 down-sampling
+  (anti-aliased blur or max pool, see ``antialias`` below); bilinear x2 up, concatenation with the skip of the same level, block; a final 1x1 conv to one
   channel. Widths double per level: ``base_width * 2**l`` channels at level ``l`` and
   ``base_width * 2**depth`` in the bottleneck.
 * a group name (``"C4"``, ``"C8"``, ``"D4"``, ``"D2"``, ``"C2"``, ...): the same topology with a
@@ -23,11 +23,17 @@ over (angle, pixel) is the grasp; a G-CNN's angle axis is equivariant too (:mod:
 Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors hold on any
 size. H and W must be divisible by ``2**depth``.
 
-Non-grid angles (C8's 45 degrees) are only approximate, and the approximation degrades with depth:
-each ReLU adds frequencies the 3x3 grid cannot rotate, and the 8x8 bottleneck is coarse, so C8's
-advantage over the plain UNet at 45 degrees shrinks from depth 2 to depth 3 (RESULTS.md, "Backbones:
-equivariance at init", ``benchmarks/bench_equivariance.py``). Plain convs use He initialisation
-like the group convs, so both start from comparable activation scales.
+Non-grid angles (C8's 45 degrees) are only approximate. The filters rotate well; most of the
+error of a deep stack is made where the resolution changes and where ReLUs create harmonics above
+what the grid (at the coarse levels: a few pixels per object) can rotate. ``antialias=True``
+(for every backbone alike) therefore replaces the 2x2 max pool by a binomial blur at stride 2,
+low-passes the bilinear up-sampling and low-passes every ReLU's output (all D4-symmetric, so
+90-degree rotations and mirrors stay exact). The default, ``antialias=False``, is the thesis'
+max-pool topology, where C8's 45-degree advantage over the plain UNet mostly vanishes at depth 3;
+anti-aliasing brings it back at a multiple of the compute and, in a first check, a slower C8
+training, so it is an option until a training comparison says otherwise (RESULTS.md, "Backbones:
+equivariance at init", ``benchmarks/bench_equivariance.py``). Plain convs use He
+initialisation like the group convs, so both start from comparable activation scales.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from torch import nn
 
 from .groups import Group, from_name
 from .layers import (
+    BlurPool2d,
     FieldMaxPool2d,
     FieldReLU,
     FieldUpsample,
@@ -48,6 +55,8 @@ from .layers import (
     GroupConv,
     GroupPool,
     LiftingConv,
+    LowPass2d,
+    ReLULowPass,
     check_padding_mode,
     export_module,
 )
@@ -99,7 +108,13 @@ class EAMBackbone(nn.Module):
         upsample: ``"bilinear"`` (``align_corners=False``) or ``"nearest"``.
         basis: filter parametrisation of the group convs (``"auto"``: free k x k taps when every
             rotation is a multiple of 90 degrees, the steerable ring basis otherwise, e.g. C8).
-
+        antialias: low-pass the resolution changes and the rectified features (default ``False``;
+            for every backbone alike, so the plain UNet keeps the G-CNNs' topology): 2x2 max
+            pooling becomes a ``[1, 3, 3, 1]`` binomial blur at stride 2 (:class:`BlurPool2d`), the x2
+            up-sampling is followed by a ``[1, 2, 1]`` low-pass, and every ReLU by a
+            ``[1, 4, 6, 4, 1]`` one (:class:`ReLULowPass`). All kernels are D4-symmetric, so 90-degree rotations and mirrors
+            stay exact and ``export()`` stays exact; what it buys is a much smaller 45-degree error
+            of C8 / C16 (see the module docstring). ``False`` is the thesis' max-pool topology.
         num_angles: ``None``: one scalar map (the grasp point only). ``K``: ``K`` maps, one per grasp
             angle ``b * 180 / K`` deg (:mod:`.orientation`); a plain net's head has ``K`` channels,
             a G-CNN's reads ``2K / n`` regular fields as orientations, so rotating the scene by a
@@ -120,6 +135,7 @@ class EAMBackbone(nn.Module):
         basis: FilterBasis = "auto",
         padding_mode: str = "zeros",
         num_angles: int | None = None,
+        antialias: bool = False,
     ) -> None:
         super().__init__()
         group = _parse_name(name)
@@ -142,30 +158,38 @@ class EAMBackbone(nn.Module):
         self.base_width = base_width
         self.depth = depth
         self.kernel_size = kernel_size
+        if not isinstance(antialias, bool):
+            raise ValueError(f"antialias must be True or False, got {antialias!r}")
         self.padding_mode = padding_mode
+        self.antialias = antialias
         self.exported = False
         widths = [base_width * 2**level for level in range(depth + 1)]
         self.widths = widths
         k = kernel_size
+
+        def relu() -> nn.Module:
+            if antialias:
+                return ReLULowPass(5, padding_mode)
+            return nn.ReLU() if group is None else FieldReLU()
 
         def block(cin: int, cout: int, first: bool = False) -> nn.Sequential:
             if group is None:
                 return nn.Sequential(
                     nn.Conv2d(cin, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
-                    nn.ReLU(),
+                    relu(),
                     nn.Conv2d(cout, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
-                    nn.ReLU(),
+                    relu(),
                 )
             conv1 = LiftingConv if first else GroupConv
             return nn.Sequential(
                 conv1(cin, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
-                FieldReLU(),
+                relu(),
                 GroupConv(cout, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
-                FieldReLU(),
+                relu(),
             )
 
         self.encoders = nn.ModuleList(
@@ -174,8 +198,8 @@ class EAMBackbone(nn.Module):
         self.bottleneck = block(widths[depth - 1], widths[depth])
         # Deepest first, consuming the skip of the same level.
         self.decoders = nn.ModuleList([block(widths[lv + 1] + widths[lv], widths[lv]) for lv in reversed(range(depth))])
-        self.pool = FieldMaxPool2d()
-        self.up = FieldUpsample(upsample)
+        self.pool = BlurPool2d(4, padding_mode) if antialias else FieldMaxPool2d()
+        self.up = nn.Sequential(FieldUpsample(upsample), LowPass2d(3, padding_mode)) if antialias else FieldUpsample(upsample)
         self.num_angles = num_angles
         if group is None:
             head = nn.Conv2d(widths[0], num_angles or 1, kernel_size=1)
@@ -288,8 +312,8 @@ class EAMBackbone(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"name={self.name}, in_channels={self.in_channels}, base_width={self.base_width}, depth={self.depth}, "
-            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, channels={self.channels}, "
-            f"out_channels={self.out_channels}{', exported' if self.exported else ''}"
+            f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, antialias={self.antialias}, "
+            f"channels={self.channels}, out_channels={self.out_channels}{', exported' if self.exported else ''}"
         )
 
 
@@ -297,7 +321,7 @@ def make_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> EAMBackbone
     """Build a backbone by name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
 
     ``kwargs``: ``base_width``, ``depth`` (default 3), ``kernel_size`` (default 3), ``group_pool``,
-    ``upsample``, ``basis``, ``padding_mode``, ``num_angles`` (see :class:`EAMBackbone`).
+    ``upsample``, ``basis``, ``padding_mode``, ``antialias``, ``num_angles`` (see :class:`EAMBackbone`).
     """
     return EAMBackbone(name, in_channels=in_channels, **kwargs)
 

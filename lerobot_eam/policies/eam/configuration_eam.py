@@ -58,6 +58,10 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
             ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border;
             ``"reflect"`` hides it on the uniform table. RESULTS.md, "Translation test", compares
             the two.
+        antialias: low-pass the backbone's resolution changes and ReLUs (blur pooling; see
+            :class:`lerobot_eam.backbones.EAMBackbone`): a much smaller 45-degree equivariance
+            error for C8, at a multiple of the compute. Off by default (RESULTS.md, "Backbones:
+            equivariance at init").
         head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
             near-zero weights and the bias ``logit(mean target value)``, so training begins at the
             loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
@@ -122,6 +126,7 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     depth: int = 3
     kernel_size: int = 3
     padding_mode: str = "zeros"
+    antialias: bool = False
     head_init: str = "prior"
     map_type: str = "gradient"
     loss: str = "peak_l1_mse"

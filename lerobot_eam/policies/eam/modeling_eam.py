@@ -80,7 +80,8 @@ class EAMPolicy(PreTrainedPolicy):
         self.config = config
         self.backbone = make_backbone(
             config.backbone, in_channels=3, base_width=config.base_width, depth=config.depth, kernel_size=config.kernel_size,
-            padding_mode=config.padding_mode, num_angles=config.num_angles if config.predict_yaw else None,
+            padding_mode=config.padding_mode, antialias=config.antialias,
+            num_angles=config.num_angles if config.predict_yaw else None,
         )
         self.workspace = config.workspace()
         if config.head_init == "prior":
