@@ -161,7 +161,7 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
     with contextlib.ExitStack() as stack:
         # One pool for both phases: spawning workers (and their imports) costs seconds each time.
         pool = stack.enter_context(_pool(jobs)) if jobs > 1 and todo else None
-        bad_datasets = _generate_datasets(cfg, todo, paths, pool, progress, jobs)
+        bad_datasets = _generate_datasets(cfg, todo, paths, pool, progress)
         for u in todo:
             root = generation_config(cfg.dataset(u.dataset), u.replicate, paths).root
             if root in bad_datasets:
@@ -218,8 +218,7 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
     return RunSummary(exp_dir=paths.exp_dir, ran=ran, skipped=skipped, failed=failed, wall_s=wall_s)
 
 
-def _generate_datasets(cfg: ExperimentConfig, todo: list[Unit], paths: ExperimentPaths, pool, progress: bool,
-                       jobs: int = 1) -> dict[str, str]:
+def _generate_datasets(cfg: ExperimentConfig, todo: list[Unit], paths: ExperimentPaths, pool, progress: bool) -> dict[str, str]:
     """Phase 1: every dataset the remaining runs need, before any training (runs then only read
     them). Returns ``{root: error}`` for datasets that could not be generated."""
     gens = {}
@@ -232,11 +231,11 @@ def _generate_datasets(cfg: ExperimentConfig, todo: list[Unit], paths: Experimen
         return bad
     bar = tqdm(total=len(missing), desc=f"{cfg.results_name} datasets", unit="dataset", disable=not progress)
     if pool is None or len(missing) == 1:
-        # One dataset: its episodes, not datasets, are shared out over the cores (same episodes).
-        workers = jobs if len(missing) == 1 else 1
+        # One dataset is generated serially: splitting its episodes over worker processes is slower
+        # end to end, LeRobot's aggregate_datasets merge re-reads the growing data per episode.
         for g in missing:
             try:
-                ensure_dataset(g, paths, progress=progress, workers=workers)
+                ensure_dataset(g, paths, progress=progress)
             except (RuntimeError, OSError, ValueError) as e:
                 bad[g.root] = str(e)
             bar.update(1)

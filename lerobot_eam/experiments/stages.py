@@ -40,11 +40,8 @@ logger = logging.getLogger(__name__)
 OVERLAYS_PER_EVAL = 2
 
 
-def ensure_dataset(gen: GenerationConfig, paths: ExperimentPaths, progress: bool = True, workers: int = 1) -> dict:
-    """Generate the dataset unless it is complete; returns its root, episode counts and generation time.
-
-    ``workers`` > 1 generates it in that many processes (the same episodes, merged).
-    """
+def ensure_dataset(gen: GenerationConfig, paths: ExperimentPaths, progress: bool = True) -> dict:
+    """Generate the dataset unless it is complete; returns its root, episode counts and generation time."""
     root = Path(gen.root)
     sidecar = root.with_name(root.name + ".json")
     with locked(paths.locks, root.name):
@@ -55,7 +52,7 @@ def ensure_dataset(gen: GenerationConfig, paths: ExperimentPaths, progress: bool
         t0 = time.time()
         # Always through generate(): it returns a complete dataset as is, completes a partial one
         # and refuses one made with other parameters (a count check alone would reuse stale data).
-        record = generate(gen, resume=root.exists(), progress=progress and not reused, workers=1 if reused else workers)
+        record = generate(gen, resume=root.exists(), progress=progress and not reused)
         if reused:
             meta = read_json(sidecar) or {}
         else:
