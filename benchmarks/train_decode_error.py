@@ -6,7 +6,15 @@ training that fails there (e.g. one that learns no peak) fails here, faster: eac
 frames share one home image and label, so the script trains on the frame-0 home image of the
 episode LeRobot would have sampled. Prints the loss and training-batch decode error every
 ``--log-every`` steps, then the decode error (mm, base frame) of the trained map on every
-episode's home image.
+episode's home image, and with ``--test-root`` also on every home image of another dataset
+(e.g. the whole workspace, to measure how a model trained on one strip generalises off it;
+``test_dx_mm_mean`` is the mean signed base-frame x error there, negative = towards the robot).
+
+``--padding-mode`` takes one conv padding mode for the whole backbone, or ``depth + 1``
+comma-separated modes, one per resolution level (0 = full resolution ... ``depth`` = the
+bottleneck; a decoder block uses its level's mode), to find at which resolution a padding
+mode matters. The per-level form rewrites the convs' ``padding_mode`` after construction
+(eval's exported plain-conv copy inherits it); it exists only in this script.
 
 Example (the sample_sizes training that learnt no peak with l1_mse: D4, seed 1002, replicate 2
 of 75 rectangles, i.e. a dataset generated with ``--num-locations 75 --object rect --seed 2``)::
@@ -14,6 +22,13 @@ of 75 rectangles, i.e. a dataset generated with ``--num-locations 75 --object re
     python -m datasets_gen --repo-id t/rect75s2 --root outputs/rect75s2 --num-locations 75 --object rect --seed 2
     python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss l1_mse
     python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss peak_l1_mse
+
+Translation test (trained on the lower 20 % strip, tested on the whole workspace; fixed yaw)::
+
+    python -m datasets_gen --repo-id t/l20 --root outputs/l20 --object cube --region lower20 --num-locations 75 --seed 0
+    python -m datasets_gen --repo-id t/full --root outputs/full --object cube --region full --num-locations 40 --seed 500
+    python benchmarks/train_decode_error.py --root outputs/l20 --test-root outputs/full --backbone D4 \
+        --seed 1000 --loss l1_mse --no-predict-yaw --padding-mode reflect
 """
 
 from __future__ import annotations
@@ -36,6 +51,33 @@ from lerobot_eam.envs.configuration import HOME_IMAGE_KEY
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 
 
+def home_images(root: str) -> tuple[LeRobotDataset, np.ndarray, torch.Tensor, torch.Tensor]:
+    """The dataset at ``root``, each frame's episode index, and every episode's frame-0 home image and action."""
+    ds = LeRobotDataset("eam/train_decode_error", root=root)
+    eps = ds.meta.episodes
+    episode_of_frame = np.zeros(ds.num_frames, dtype=np.int64)
+    images, actions = [], []
+    for e, (first, last) in enumerate(zip(eps["dataset_from_index"], eps["dataset_to_index"], strict=True)):
+        item = ds[first]
+        images.append(item[HOME_IMAGE_KEY])
+        actions.append(item[ACTION])  # x, y of every action frame = the grasp point (the EAM label)
+        episode_of_frame[first:last] = e
+    return ds, episode_of_frame, torch.stack(images), torch.stack(actions)
+
+
+def set_level_padding(backbone: torch.nn.Module, modes: list[str]) -> None:
+    """Give every conv of resolution level ``l`` (encoder ``l``, decoder of level ``l``, bottleneck = ``depth``) ``modes[l]``."""
+    depth = backbone.depth
+    if len(modes) != depth + 1:
+        raise SystemExit(f"--padding-mode: give 1 or depth + 1 = {depth + 1} comma-separated modes, got {len(modes)}")
+    blocks = [*zip(range(depth), backbone.encoders, strict=True), (depth, backbone.bottleneck),
+              *zip(reversed(range(depth)), backbone.decoders, strict=True)]
+    for level, block in blocks:
+        for m in block.modules():
+            if hasattr(m, "padding_mode"):
+                m.padding_mode = modes[level]  # nn.Conv2d and the group convs both read it in forward / export
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", required=True, help="a datasets_gen dataset")
@@ -46,24 +88,28 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the experiments run 1 per job)")
     ap.add_argument("--log-every", type=int, default=50)
+    ap.add_argument("--test-root", help="also report the decode error on this dataset's home images")
+    ap.add_argument("--padding-mode", default="zeros",
+                    help="conv padding (zeros, reflect, replicate, circular), or depth + 1 comma-separated modes, "
+                         "one per level, full resolution first")
+    ap.add_argument("--depth", type=int, default=3)
+    ap.add_argument("--predict-yaw", action=argparse.BooleanOptionalAction, default=True,
+                    help="--no-predict-yaw: the thesis' fixed-yaw head (one map), as the translation test trains")
+    ap.add_argument("--save-maps", help="write the test (else training) home images, labels, decoded grasps and "
+                                        "sigmoid maps to this .npz, for inspection")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     t0 = time.time()
     set_seed(args.seed)
-    ds = LeRobotDataset("eam/train_decode_error", root=args.root)
+    ds, episode_of_frame, images, actions = home_images(args.root)
     eps = ds.meta.episodes
-    starts, ends = list(eps["dataset_from_index"]), list(eps["dataset_to_index"])
-    episode_of_frame = np.zeros(ds.num_frames, dtype=np.int64)
-    images, actions = [], []
-    for e, (first, last) in enumerate(zip(starts, ends, strict=True)):
-        item = ds[first]
-        images.append(item[HOME_IMAGE_KEY])
-        actions.append(item[ACTION])  # x, y of every action frame = the grasp point (the EAM label)
-        episode_of_frame[first:last] = e
-    images, actions = torch.stack(images), torch.stack(actions)
+    modes = args.padding_mode.split(",")
 
-    cfg = EAMConfig(device="cpu", backbone=args.backbone, loss=args.loss, push_to_hub=False)
+    cfg = EAMConfig(device="cpu", backbone=args.backbone, loss=args.loss, push_to_hub=False, depth=args.depth,
+                    padding_mode=modes[0], predict_yaw=args.predict_yaw)
     policy = make_policy(cfg=cfg, ds_meta=ds.meta)
+    if len(modes) > 1:
+        set_level_padding(policy.backbone, modes)
     preset = cfg.get_optimizer_preset()
     opt = preset.build(policy.get_optim_params())
     sampler = EpisodeAwareSampler(eps["dataset_from_index"], eps["dataset_to_index"], episode_indices_to_use=ds.episodes,
@@ -89,14 +135,32 @@ def main() -> None:
             print(f"step {step} loss {np.mean([h[0] for h in recent]):.4f} "
                   f"training-batch decode error {np.mean([h[1] for h in recent]):.1f} mm", flush=True)
     policy.eval()
-    with torch.no_grad():
-        xy = policy.decode({HOME_IMAGE_KEY: images})
-    err_mm = torch.linalg.vector_norm(xy - actions[:, :2], dim=-1) * 1000
-    print(json.dumps({
-        "machine": platform.node(), "backbone": args.backbone, "loss": args.loss, "seed": args.seed, "steps": args.steps,
-        "decode_error_mm_mean": round(float(err_mm.mean()), 1), "decode_error_mm_median": round(float(err_mm.median()), 1),
-        "episodes_over_20mm": int((err_mm > 20).sum()), "episodes": len(err_mm), "wall_s": round(time.time() - t0),
-    }))
+
+    def decode_errors(imgs: torch.Tensor, acts: torch.Tensor, prefix: str) -> dict:
+        with torch.no_grad():
+            xy = policy.decode({HOME_IMAGE_KEY: imgs})[:, :2]
+        d_mm = (xy - acts[:, :2]) * 1000
+        err_mm = torch.linalg.vector_norm(d_mm, dim=-1)
+        return {f"{prefix}decode_error_mm_mean": round(float(err_mm.mean()), 1),
+                f"{prefix}decode_error_mm_median": round(float(err_mm.median()), 1),
+                f"{prefix}dx_mm_mean": round(float(d_mm[:, 0].mean()), 1),
+                f"{prefix}episodes_over_20mm": int((err_mm > 20).sum()), f"{prefix}episodes": len(err_mm)}
+
+    record = {"machine": platform.node(), "backbone": args.backbone, "loss": args.loss, "seed": args.seed,
+              "steps": args.steps, "padding_mode": args.padding_mode, "depth": args.depth,
+              "predict_yaw": args.predict_yaw, **decode_errors(images, actions, "")}
+    if args.test_root:
+        _, _, test_images, test_actions = home_images(args.test_root)
+        record.update(decode_errors(test_images, test_actions, "test_"))
+    if args.save_maps:
+        imgs, acts = (test_images, test_actions) if args.test_root else (images, actions)
+        with torch.no_grad():
+            maps = torch.sigmoid(policy.predict_map(imgs))
+            xy = policy.decode({HOME_IMAGE_KEY: imgs})[:, :2]
+        np.savez_compressed(args.save_maps, images=imgs.numpy(), label_xy_m=acts[:, :2].numpy(), decoded_xy_m=xy.numpy(),
+                            maps=maps.numpy())
+    record["wall_s"] = round(time.time() - t0)
+    print(json.dumps(record))
 
 
 if __name__ == "__main__":
