@@ -213,7 +213,7 @@ class PandaGraspConfig(WorkspaceConfig):
     def grasp_height_m(self) -> float:
         """TCP height of a grasp, base-frame z above the table top, metres: the target's mid height
         (never below :data:`MIN_GRASP_HEIGHT_M`). The expert grasps there; the EAM policy, which
-        decodes only (x, y), takes its default from here."""
+        decodes (x, y) and yaw but not the height, takes its default from here."""
         return max(self.object_half_size_m[2], MIN_GRASP_HEIGHT_M)
 
     @property
