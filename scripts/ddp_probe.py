@@ -2,7 +2,7 @@
 
 Launch it exactly like `lerobot-train` (same arguments), e.g. on CPU:
 
-    EAM_PROBE_DIR=/tmp/probe OMP_NUM_THREADS=1 accelerate launch --multi_gpu --num_processes 2 \
+    EAM_PROBE_DIR=outputs/probe OMP_NUM_THREADS=1 accelerate launch --multi_gpu --num_processes 2 \
         --main_process_port 0 scripts/ddp_probe.py --policy.type=eam --dataset.repo_id=... ...
 
 Every call of ``EAMPolicy.forward`` appends one JSON line to ``$EAM_PROBE_DIR/rank<R>.jsonl``: the
