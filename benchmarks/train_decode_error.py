@@ -95,6 +95,8 @@ def main() -> None:
     ap.add_argument("--depth", type=int, default=3)
     ap.add_argument("--predict-yaw", action=argparse.BooleanOptionalAction, default=True,
                     help="--no-predict-yaw: the thesis' fixed-yaw head (one map), as the translation test trains")
+    ap.add_argument("--antialias", action=argparse.BooleanOptionalAction, default=False,
+                    help="--policy.antialias: the anti-aliased backbone (blur pooling, SiLU, low-passes)")
     ap.add_argument("--save-maps", help="write the test (else training) home images, labels, decoded grasps and "
                                         "sigmoid maps to this .npz, for inspection")
     args = ap.parse_args()
@@ -106,7 +108,7 @@ def main() -> None:
     modes = args.padding_mode.split(",")
 
     cfg = EAMConfig(device="cpu", backbone=args.backbone, loss=args.loss, push_to_hub=False, depth=args.depth,
-                    padding_mode=modes[0], predict_yaw=args.predict_yaw)
+                    padding_mode=modes[0], predict_yaw=args.predict_yaw, antialias=args.antialias)
     policy = make_policy(cfg=cfg, ds_meta=ds.meta)
     if len(modes) > 1:
         set_level_padding(policy.backbone, modes)
@@ -138,17 +140,22 @@ def main() -> None:
 
     def decode_errors(imgs: torch.Tensor, acts: torch.Tensor, prefix: str) -> dict:
         with torch.no_grad():
-            xy = policy.decode({HOME_IMAGE_KEY: imgs})[:, :2]
-        d_mm = (xy - acts[:, :2]) * 1000
+            grasp = policy.decode({HOME_IMAGE_KEY: imgs})
+        d_mm = (grasp[:, :2] - acts[:, :2]) * 1000
         err_mm = torch.linalg.vector_norm(d_mm, dim=-1)
-        return {f"{prefix}decode_error_mm_mean": round(float(err_mm.mean()), 1),
+        yaw = {}
+        if args.predict_yaw:
+            period = np.radians(cfg.grasp_yaw_period_deg)
+            d_yaw = (grasp[:, 2] - acts[:, 3] + period / 2) % period - period / 2
+            yaw = {f"{prefix}yaw_error_deg_median": round(float(np.degrees(d_yaw.abs().median())), 1)}
+        return {**yaw, f"{prefix}decode_error_mm_mean": round(float(err_mm.mean()), 1),
                 f"{prefix}decode_error_mm_median": round(float(err_mm.median()), 1),
                 f"{prefix}dx_mm_mean": round(float(d_mm[:, 0].mean()), 1),
                 f"{prefix}episodes_over_20mm": int((err_mm > 20).sum()), f"{prefix}episodes": len(err_mm)}
 
     record = {"machine": platform.node(), "backbone": args.backbone, "loss": args.loss, "seed": args.seed,
               "steps": args.steps, "padding_mode": args.padding_mode, "depth": args.depth,
-              "predict_yaw": args.predict_yaw, **decode_errors(images, actions, "")}
+              "predict_yaw": args.predict_yaw, "antialias": args.antialias, **decode_errors(images, actions, "")}
     if args.test_root:
         _, _, test_images, test_actions = home_images(args.test_root)
         record.update(decode_errors(test_images, test_actions, "test_"))

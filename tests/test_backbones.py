@@ -21,7 +21,7 @@ from lerobot_eam.backbones import (
     GroupPool,
     LiftingConv,
     LowPass2d,
-    ReLULowPass,
+    SiLULowPass,
     binomial_kernel,
     count_parameters,
     describe_backbone,
@@ -233,7 +233,7 @@ def test_antialiasing_layers_exactly_equivariant(name, padding_mode):
     g = from_name(name)
     x = torch.randn(2, 2 * g.order, 16, 16)
     for f in [BlurPool2d(4, padding_mode), BlurPool2d(6, padding_mode), LowPass2d(3, padding_mode),
-              LowPass2d(5, padding_mode), ReLULowPass(3, padding_mode)]:
+              LowPass2d(5, padding_mode), SiLULowPass(3, padding_mode)]:
         _check_equivariant(f, g, x, in_regular=True, out_regular=True)
 
 

@@ -36,23 +36,25 @@ anti-aliasing layers below and :mod:`lerobot_eam.backbones.unet`).
 
 Exactness of the other layers under rotations by multiples of 90 degrees and mirrors:
 
-* pointwise ReLU, :class:`GroupBatchNorm` (statistics shared over each field's group axis and all
+* pointwise activations (ReLU, SiLU), :class:`GroupBatchNorm` (statistics shared over each field's group axis and all
   pixels) and :class:`GroupPool`: exact for every element, any grid;
 * :class:`FieldMaxPool2d` (2x2, stride 2): exact on even-sized grids (the 2x2 tiling maps onto
   itself); on odd sizes the last row/column is dropped asymmetrically, so it refuses them;
 * :class:`FieldUpsample` x2: nearest is exact; bilinear with ``align_corners=False`` is exact up to
   float rounding (its sampling positions and border clamping are mirror symmetric);
 * the anti-aliasing layers :class:`BlurPool2d` (binomial blur at stride 2, sampled at the 2x2
-  cell centres ``2 i + 0.5``, even H, W only), :class:`LowPass2d` and :class:`ReLULowPass`:
+  cell centres ``2 i + 0.5``, even H, W only), :class:`LowPass2d` and :class:`SiLULowPass`:
   separable binomial kernels are D4-symmetric and the padding is symmetric, so exact (up to
   float summation order) for every element, like the max pool.
 
 Anti-aliasing is what makes deep C8 stacks useful at 45 degrees: a 2x2 max pool and a ReLU pass
 frequencies above the (coarse) grid's Nyquist limit, which alias into patterns no grid filter can
-rotate by 45 degrees; blurring before sub-sampling and after each ReLU (Zhang 2019; escnn's
-``PointwiseMaxPoolAntialiased`` / ``PointwiseAvgPoolAntialiased`` do the same with a Gaussian)
-removes most of that. Binomial kernels were chosen over truncated Gaussians of similar width
-because they are short, exactly symmetric and sum to one in float32.
+rotate by 45 degrees. Blurring before sub-sampling (Zhang 2019; escnn's
+``PointwiseMaxPoolAntialiased`` / ``PointwiseAvgPoolAntialiased`` do the same with a Gaussian), a
+smooth activation (SiLU: a ReLU's kink is what creates the harmonics, cf. the alias-free
+generators of Karras et al. 2021) and a low-pass after the activations of the coarse levels
+remove most of it. Binomial kernels were chosen over truncated Gaussians of similar width because
+they are short, exactly symmetric and sum to one in float32.
 
 Every module has ``export()`` returning an equivalent plain torch module (an ``nn.Conv2d`` with
 the expanded weight, an ``nn.BatchNorm2d`` with repeated statistics, ...), in eval mode, for
@@ -499,24 +501,29 @@ def binomial_kernel(taps: int) -> torch.Tensor:
     return k / k.sum()
 
 
-class _SeparableBinomial(nn.Module):
-    """Depthwise separable binomial filter with a given stride and symmetric padding (shared machinery)."""
+class _BinomialFilter(nn.Module):
+    """Depthwise binomial filter with a given stride and symmetric padding (shared machinery).
+
+    The kernel is the outer product of :func:`binomial_kernel` with itself, applied as one 2-D
+    depthwise conv: on CPU one conv call over a (taps x taps) kernel costs less than the two 1-D
+    passes of the separable form (and less than a 2x2 max pool).
+    """
 
     def __init__(self, taps: int, stride: int, pad_px: int, padding_mode: str) -> None:
         super().__init__()
         check_padding_mode(padding_mode)
         self.taps, self.stride, self.pad_px, self.padding_mode = taps, stride, pad_px, padding_mode
-        self.register_buffer("kernel", binomial_kernel(taps), persistent=False)
+        k = binomial_kernel(taps)
+        self.register_buffer("kernel", torch.outer(k, k), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         c = x.shape[1]
-        kx = self.kernel.to(x.dtype).view(1, 1, 1, -1).expand(c, 1, 1, self.taps)
+        kernel = self.kernel.to(x.dtype).expand(c, 1, self.taps, self.taps)
         p = self.pad_px
-        if p:
-            mode = "constant" if self.padding_mode == "zeros" else self.padding_mode
-            x = F.pad(x, [p, p, p, p], mode=mode)
-        x = F.conv2d(x, kx, stride=(1, self.stride), groups=c)
-        return F.conv2d(x, kx.transpose(-1, -2), stride=(self.stride, 1), groups=c)
+        if p and self.padding_mode != "zeros":
+            x = F.pad(x, [p, p, p, p], mode=self.padding_mode)
+            p = 0
+        return F.conv2d(x, kernel, stride=self.stride, padding=p, groups=c)
 
     def export(self) -> nn.Module:
         return copy.deepcopy(self).eval()
@@ -525,10 +532,10 @@ class _SeparableBinomial(nn.Module):
         return f"taps={self.taps}, stride={self.stride}, padding_mode={self.padding_mode}"
 
 
-class LowPass2d(_SeparableBinomial):
+class LowPass2d(_BinomialFilter):
     """'Same'-size binomial low-pass per channel (odd ``taps``, default 3: ``[1, 2, 1] / 4`` per axis).
 
-    Placed after a ReLU it removes part of the high frequencies the rectification creates, which a
+    Placed after an activation it removes part of the high frequencies the nonlinearity creates, which a
     k x k grid filter cannot rotate by 45 degrees; the kernel is D4-symmetric and the padding follows
     ``padding_mode``, so it commutes exactly with rot90 and mirrors.
     """
@@ -539,22 +546,27 @@ class LowPass2d(_SeparableBinomial):
         super().__init__(taps, 1, taps // 2, padding_mode)
 
 
-class ReLULowPass(nn.Module):
-    """ReLU followed by :class:`LowPass2d`: one module, so a block's parameter names do not move."""
+class SiLULowPass(nn.Module):
+    """SiLU followed by :class:`LowPass2d`: one module, so a block's parameter names do not move.
 
-    def __init__(self, taps: int = 3, padding_mode: str = "zeros") -> None:
+    The anti-aliased backbones' activation at the coarse levels: SiLU is smooth (a ReLU's kink
+    is what creates the harmonics), and the low-pass removes what is left above the coarse
+    grid's band before the next filter must rotate it.
+    """
+
+    def __init__(self, taps: int = 5, padding_mode: str = "zeros") -> None:
         super().__init__()
-        self.relu = nn.ReLU()
+        self.act = nn.SiLU()
         self.lowpass = LowPass2d(taps, padding_mode)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.lowpass(self.relu(x))
+        return self.lowpass(self.act(x))
 
     def export(self) -> nn.Module:
         return copy.deepcopy(self).eval()
 
 
-class BlurPool2d(_SeparableBinomial):
+class BlurPool2d(_BinomialFilter):
     """Anti-aliased x2 down-sampling: binomial low-pass (even ``taps``, default 4: ``[1, 3, 3, 1] / 8``)
     evaluated at stride 2 (Zhang 2019, "Making convolutional networks shift-invariant again").
 

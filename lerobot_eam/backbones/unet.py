@@ -27,13 +27,14 @@ Non-grid angles (C8's 45 degrees) are only approximate. The filters rotate well;
 error of a deep stack is made where the resolution changes and where ReLUs create harmonics above
 what the grid (at the coarse levels: a few pixels per object) can rotate. ``antialias=True``
 (for every backbone alike) therefore replaces the 2x2 max pool by a binomial blur at stride 2,
-low-passes the bilinear up-sampling and low-passes every ReLU's output (all D4-symmetric, so
-90-degree rotations and mirrors stay exact). The default, ``antialias=False``, is the thesis'
-max-pool topology, where C8's 45-degree advantage over the plain UNet mostly vanishes at depth 3;
-anti-aliasing brings it back at a multiple of the compute and, in a first check, a slower C8
-training, so it is an option until a training comparison says otherwise (RESULTS.md, "Backbones:
-equivariance at init", ``benchmarks/bench_equivariance.py``). Plain convs use He
-initialisation like the group convs, so both start from comparable activation scales.
+low-passes the bilinear up-sampling, uses the smooth SiLU instead of the ReLU and low-passes the
+activations of the coarse levels (from level :data:`LOWPASS_FROM_LEVEL`, a quarter of the
+resolution: there the band limit matters most and a filter costs a sixteenth of a full-resolution
+one). All kernels are D4-symmetric, so 90-degree rotations and mirrors stay exact. The default,
+``antialias=False``, is the thesis' max-pool ReLU topology, where C8's 45-degree advantage over the
+plain UNet mostly vanishes at depth 3 (RESULTS.md, "Backbones: equivariance at init",
+``benchmarks/bench_equivariance.py``). Plain convs use He initialisation like the group convs, so
+both start from comparable activation scales.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ from .layers import (
     GroupPool,
     LiftingConv,
     LowPass2d,
-    ReLULowPass,
+    SiLULowPass,
     check_padding_mode,
     export_module,
 )
@@ -64,6 +65,8 @@ from .orientation import OrientationPool, check_num_angles, orientation_fields
 
 PLAIN_NAMES = ("unet",)
 FIRST_LEVEL_CHANNELS = 16
+# With antialias, the activations of this level and the coarser ones are low-passed (level 0 = full resolution).
+LOWPASS_FROM_LEVEL = 2
 
 
 def default_base_width(name: str) -> int:
@@ -108,11 +111,12 @@ class EAMBackbone(nn.Module):
         upsample: ``"bilinear"`` (``align_corners=False``) or ``"nearest"``.
         basis: filter parametrisation of the group convs (``"auto"``: free k x k taps when every
             rotation is a multiple of 90 degrees, the steerable ring basis otherwise, e.g. C8).
-        antialias: low-pass the resolution changes and the rectified features (default ``False``;
-            for every backbone alike, so the plain UNet keeps the G-CNNs' topology): 2x2 max
-            pooling becomes a ``[1, 3, 3, 1]`` binomial blur at stride 2 (:class:`BlurPool2d`), the x2
-            up-sampling is followed by a ``[1, 2, 1]`` low-pass, and every ReLU by a
-            ``[1, 4, 6, 4, 1]`` one (:class:`ReLULowPass`). All kernels are D4-symmetric, so 90-degree rotations and mirrors
+        antialias: reduce aliasing for non-grid rotations (default ``False``; for every backbone
+            alike, so the plain UNet keeps the G-CNNs' topology): 2x2 max pooling becomes a
+            ``[1, 3, 3, 1]`` binomial blur at stride 2 (:class:`BlurPool2d`), the x2 up-sampling is
+            followed by a ``[1, 2, 1]`` low-pass, the ReLUs become SiLUs, and from level
+            :data:`LOWPASS_FROM_LEVEL` on each SiLU is followed by a ``[1, 4, 6, 4, 1]`` low-pass
+            (:class:`SiLULowPass`). All kernels are D4-symmetric, so 90-degree rotations and mirrors
             stay exact and ``export()`` stays exact; what it buys is a much smaller 45-degree error
             of C8 / C16 (see the module docstring). ``False`` is the thesis' max-pool topology.
         num_angles: ``None``: one scalar map (the grasp point only). ``K``: ``K`` maps, one per grasp
@@ -167,37 +171,39 @@ class EAMBackbone(nn.Module):
         self.widths = widths
         k = kernel_size
 
-        def relu() -> nn.Module:
-            if antialias:
-                return ReLULowPass(5, padding_mode)
-            return nn.ReLU() if group is None else FieldReLU()
+        def activation(level: int) -> nn.Module:
+            if not antialias:
+                return nn.ReLU() if group is None else FieldReLU()
+            return SiLULowPass(5, padding_mode) if level >= LOWPASS_FROM_LEVEL else nn.SiLU()
 
-        def block(cin: int, cout: int, first: bool = False) -> nn.Sequential:
+        def block(cin: int, cout: int, level: int, first: bool = False) -> nn.Sequential:
             if group is None:
                 return nn.Sequential(
                     nn.Conv2d(cin, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
-                    relu(),
+                    activation(level),
                     nn.Conv2d(cout, cout, k, padding=k // 2, bias=False, padding_mode=padding_mode),
                     nn.BatchNorm2d(cout),
-                    relu(),
+                    activation(level),
                 )
             conv1 = LiftingConv if first else GroupConv
             return nn.Sequential(
                 conv1(cin, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
-                relu(),
+                activation(level),
                 GroupConv(cout, cout, group, k, bias=False, basis=basis, padding_mode=padding_mode),
                 GroupBatchNorm(cout, group),
-                relu(),
+                activation(level),
             )
 
         self.encoders = nn.ModuleList(
-            [block(in_channels, widths[0], first=True)] + [block(widths[lv - 1], widths[lv]) for lv in range(1, depth)]
+            [block(in_channels, widths[0], 0, first=True)] + [block(widths[lv - 1], widths[lv], lv) for lv in range(1, depth)]
         )
-        self.bottleneck = block(widths[depth - 1], widths[depth])
+        self.bottleneck = block(widths[depth - 1], widths[depth], depth)
         # Deepest first, consuming the skip of the same level.
-        self.decoders = nn.ModuleList([block(widths[lv + 1] + widths[lv], widths[lv]) for lv in reversed(range(depth))])
+        self.decoders = nn.ModuleList(
+            [block(widths[lv + 1] + widths[lv], widths[lv], lv) for lv in reversed(range(depth))]
+        )
         self.pool = BlurPool2d(4, padding_mode) if antialias else FieldMaxPool2d()
         self.up = nn.Sequential(FieldUpsample(upsample), LowPass2d(3, padding_mode)) if antialias else FieldUpsample(upsample)
         self.num_angles = num_angles
