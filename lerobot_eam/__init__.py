@@ -1,7 +1,7 @@
 """lerobot-eam: Spatially Equivariant Action Maps for LeRobot.
 
 Importing the package registers the gym id ``lerobot_eam/PandaGrasp-v0``, the LeRobot env type
-``eam_panda`` and the policy type ``eam`` (LeRobot's plugin discovery imports it through the
+``eam_panda`` and the policy types ``eam`` and ``cnn_lstm`` (the velocity baseline) (LeRobot's plugin discovery imports it through the
 ``lerobot_policy_eam`` distribution).
 """
 
@@ -49,6 +49,7 @@ if GYM_ID not in registry:
     register(id=GYM_ID, entry_point="lerobot_eam.envs.panda_grasp:PandaGraspEnv", max_episode_steps=PandaGraspConfig().episode_length)
 
 from lerobot_eam.envs import lerobot_env  # noqa: E402,F401  (registers env type `eam_panda`)
+from lerobot_eam.policies.cnn_lstm import configuration_cnn_lstm  # noqa: E402,F401  (registers policy type `cnn_lstm`)
 from lerobot_eam.policies.eam import configuration_eam  # noqa: E402,F401  (registers policy type `eam`)
 
 __version__ = "0.1.0"

@@ -23,6 +23,7 @@ from lerobot_eam.maps import (
     make_orientation_targets,
     make_target_maps,
 )
+from lerobot_eam.policies.images import unit_float_images
 
 from .configuration_eam import EAMConfig
 
@@ -202,11 +203,7 @@ class EAMPolicy(PreTrainedPolicy):
         outside [0, 1] (e.g. a 0..255 float image) are rejected: scaled wrongly they would silently
         give another grasp point.
         """
-        key = self.config.image_key
-        if images.dtype == torch.uint8:
-            images = images.to(torch.float32) / 255
-        elif not images.is_floating_point():
-            raise ValueError(f"{key} must be float in [0, 1] or uint8 (read as / 255), got dtype {images.dtype}")
+        images = unit_float_images(images, self.config.image_key)
         if images.ndim == 3:
             images = images.unsqueeze(0)
         if images.ndim != 4 or images.shape[1] != 3:
@@ -216,14 +213,6 @@ class EAMPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"{self.config.image_key} is {tuple(images.shape[-2:])} px but this policy was trained on {n}x{n} "
                 "images (the action map must match the workspace grid)"
-            )
-        if not torch.isfinite(images).all():
-            raise ValueError(f"{self.config.image_key} contains NaN or inf")
-        lo, hi = float(images.min()), float(images.max())
-        if lo < 0 or hi > 1:
-            raise ValueError(
-                f"{key} must be float in [0, 1] (or uint8), got values in [{lo:g}, {hi:g}]; divide a 0..255 "
-                "image by 255 (LeRobot's preprocess_observation does this for env images)"
             )
         net = self.backbone if self.training else self.exported_backbone()
         weight = next(self.backbone.parameters())
