@@ -1,7 +1,8 @@
 """LeRobot's generic policy protocol (the pattern of its tests/policies/test_policies.py), for every
-policy type this package registers: built through make_dataset / make_policy(ds_meta) /
-make_pre_post_processors / make_env; forward and select_action leave their inputs alone; env.step
-takes the action; save -> reload is bit-identical at every point of the policy's life."""
+policy type this package registers, each on the kind of dataset it trains on (:data:`TRAINING_DATA`):
+built through make_dataset / make_policy(ds_meta) / make_pre_post_processors / make_env; forward and
+select_action leave their inputs alone; env.step takes the action; save -> reload is bit-identical
+at every point of the policy's life."""
 
 from copy import deepcopy
 
@@ -21,26 +22,49 @@ from safetensors.torch import load_file
 import lerobot_eam  # noqa: F401  (registers the policy types)
 from datasets_gen.generate import GenerationConfig, generate
 from lerobot_eam.envs.configuration import PandaGraspConfig
+from velocity_dataset import make_velocity_dataset
 
 REPO = "test/eam_protocol"
+VELOCITY_REPO = "test/velocity_protocol"
 OBJECT = "rect"
 POLICY_TYPES = sorted(
     name for name, cls in PreTrainedConfig.get_known_choices().items() if cls.__module__.startswith("lerobot_eam.")
 )
 
 
-@pytest.fixture(scope="module")
-def dataset_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("protocol") / "ds"
+def _grasp_dataset(root) -> None:
     generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, env=PandaGraspConfig(object=OBJECT)), progress=False)
-    return root
 
 
-def _train_config(policy_name: str, root) -> TrainPipelineConfig:
+# Per policy type: (dataset repo id, how to build it at a root, the env kwargs its evaluation needs).
+TRAINING_DATA = {
+    "eam": (REPO, _grasp_dataset, {"object": OBJECT}),
+    "cnn_lstm": (VELOCITY_REPO, lambda root: make_velocity_dataset(root, VELOCITY_REPO), {"object": "cube", "wrist_camera": True}),
+}
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    """policy type -> its training dataset's root, each built on first use."""
+    roots = {}
+
+    def root_for(policy_name: str):
+        if policy_name not in TRAINING_DATA:
+            raise KeyError(f"policy type {policy_name!r} has no entry in TRAINING_DATA: add its training dataset")
+        if policy_name not in roots:
+            roots[policy_name] = tmp_path_factory.mktemp("protocol") / policy_name
+            TRAINING_DATA[policy_name][1](roots[policy_name])
+        return roots[policy_name]
+
+    return root_for
+
+
+def _train_config(policy_name: str, datasets) -> TrainPipelineConfig:
+    repo_id, _, env_kwargs = TRAINING_DATA[policy_name]
     cfg = TrainPipelineConfig(
-        dataset=DatasetConfig(repo_id=REPO, root=str(root)),
+        dataset=DatasetConfig(repo_id=repo_id, root=str(datasets(policy_name))),
         policy=make_policy_config(policy_name, push_to_hub=False, device="cpu"),
-        env=make_env_config("eam_panda", object=OBJECT),
+        env=make_env_config("eam_panda", **env_kwargs),
     )
     cfg.validate()
     return cfg
@@ -52,6 +76,11 @@ def _batches(dataset, n: int, batch_size: int = 2):
     return [b for b, _ in zip(loader, range(n), strict=False)]
 
 
+def _observation(batch: dict) -> dict:
+    """A training batch as select_action sees an env observation: the current frame of each observation window."""
+    return {k: v[:, -1] if f"{k}_is_pad" in batch else v for k, v in batch.items()}
+
+
 def _assert_unchanged(after: dict, before: dict, what: str) -> None:
     assert set(after) == set(before), f"{what} changed the batch keys"
     for k in before:
@@ -60,21 +89,21 @@ def _assert_unchanged(after: dict, before: dict, what: str) -> None:
 
 
 def test_this_package_registers_policy_types():
-    assert "eam" in POLICY_TYPES
+    assert {"eam", "cnn_lstm"} <= set(POLICY_TYPES)
 
 
-def test_every_action_frame_of_a_demonstration_holds_the_grasp_x_y_and_yaw(dataset_root):
+def test_every_action_frame_of_a_demonstration_holds_the_grasp_x_y_and_yaw(datasets):
     # The label EAM trains on is action[..., :2] (LeRobot keeps `action` through its processors,
     # also on --resume); this is the dataset property that makes it the grasp point.
-    ds = make_dataset(_train_config("eam", dataset_root))
+    ds = make_dataset(_train_config("eam", datasets))
     hf = ds.hf_dataset.with_format("numpy")
     action, grasp = np.asarray(hf["action"]), np.asarray(hf["grasp_target"])
     np.testing.assert_array_equal(action[:, [0, 1, 3]], grasp[:, [0, 1, 3]])
 
 
 @pytest.mark.parametrize("policy_name", POLICY_TYPES)
-def test_policy_follows_lerobots_protocol(policy_name, dataset_root, tmp_path):
-    cfg = _train_config(policy_name, dataset_root)
+def test_policy_follows_lerobots_protocol(policy_name, datasets, tmp_path):
+    cfg = _train_config(policy_name, datasets)
     dataset = make_dataset(cfg)
     preprocessor, postprocessor = make_pre_post_processors(cfg.policy, dataset_stats=dataset.meta.stats)
     policy = make_policy(cfg.policy, ds_meta=dataset.meta)
@@ -114,8 +143,8 @@ def test_policy_follows_lerobots_protocol(policy_name, dataset_root, tmp_path):
 
 
 @pytest.mark.parametrize("policy_name", POLICY_TYPES)
-def test_save_and_reload_is_bit_identical_at_every_point_of_the_policys_life(policy_name, dataset_root, tmp_path):
-    cfg = _train_config(policy_name, dataset_root)
+def test_save_and_reload_is_bit_identical_at_every_point_of_the_policys_life(policy_name, datasets, tmp_path):
+    cfg = _train_config(policy_name, datasets)
     dataset = make_dataset(cfg)
     policy = make_policy(cfg.policy, ds_meta=dataset.meta)
     policy_cls = type(policy)
@@ -136,7 +165,7 @@ def test_save_and_reload_is_bit_identical_at_every_point_of_the_policys_life(pol
         p.eval()
         p.reset()
         with torch.inference_mode():
-            p.select_action(batches[0])
+            p.select_action(_observation(batches[0]))
         return p
 
     stages = [("fresh", lambda p: p), ("trained", trained), ("after eval inference", inferred),
@@ -154,6 +183,6 @@ def test_save_and_reload_is_bit_identical_at_every_point_of_the_policys_life(pol
         for p in (policy, loaded):
             p.eval()
             p.reset()
-        actions = [[p.select_action(batches[1]) for _ in range(3)] for p in (policy, loaded)]
+        actions = [[p.select_action(_observation(batches[1])) for _ in range(3)] for p in (policy, loaded)]
         torch.testing.assert_close(actions[0], actions[1], rtol=0, atol=0, msg=f"{stage}: actions differ after reload")
         policy.train(was_training)

@@ -83,7 +83,7 @@ def velocity_loss(outputs: dict[str, Tensor], labels: dict[str, Tensor], mask: T
     with torch.no_grad():
         stop_accuracy = ((stop_logit >= 0) == (stop >= 0.5)).float().mean()
         speed_error = torch.linalg.vector_norm(outputs[VELOCITY_KEY][mask][:, :3] - labels[VELOCITY_KEY][mask][:, :3].to(pred), dim=-1)
-    info = {"mse": float(mse), "bce": float(bce), "stop_accuracy": float(stop_accuracy),
+    info = {"mse": float(mse.detach()), "bce": float(bce.detach()), "stop_accuracy": float(stop_accuracy),
             "velocity_error_m_s": float(speed_error.mean())}
     return mse + stop_weight * bce, info
 
@@ -145,12 +145,13 @@ class CNNLSTMPolicy(PreTrainedPolicy):
 
     def __init__(self, config: CNNLSTMConfig, dataset_stats: dict | None = None, dataset_meta=None, **kwargs):
         super().__init__(config)
-        config.validate_features()
         # Label lookup for training; a plain dict, so it never enters state_dict().
         self._label_table: dict[str, Tensor] | None = None
         if dataset_meta is not None:  # LeRobot's training start; evaluation loads without a dataset
+            # First: a dataset of another task (no labels, no wrist camera) is named as such.
             config.validate_dataset(dataset_meta)
             self._label_table = read_label_table(dataset_meta.root)
+        config.validate_features()
         self.config = config
         self.image_size_px = int(config.image_features[config.image_key].shape[1])
         self.encoder = make_encoder(config.encoder, config.conv_channels, config.kernel_size)
@@ -261,6 +262,8 @@ class CNNLSTMPolicy(PreTrainedPolicy):
         device = valid.device
         if all(k in batch for k in VELOCITY_LABEL_FEATURES):
             labels = {k: batch[k].to(device, torch.float32) for k in VELOCITY_LABEL_FEATURES}
+            # LeRobot's dataset returns a (1,)-shaped feature such as `stop` as a scalar per frame.
+            labels = {k: v[..., None] if v.ndim == 1 else v for k, v in labels.items()}
             if labels[VELOCITY_KEY].ndim == 3:
                 return labels, torch.ones(b, t, dtype=torch.bool, device=device)
             # The current frame's labels only: it is the window's last frame.
