@@ -10,6 +10,7 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
+from velocity_dataset import make_velocity_dataset
 
 import lerobot_eam  # noqa: F401  (registers `cnn_lstm`)
 from datasets_gen.generate import dataset_features
@@ -26,7 +27,6 @@ from lerobot_eam.policies.cnn_lstm.modeling_cnn_lstm import (
     velocity_loss,
 )
 from lerobot_eam.velocity_labels import VELOCITY_LABEL_FEATURES
-from velocity_dataset import make_velocity_dataset
 
 IMG = image_key(WRIST_CAMERA)
 STOP_INDEX = 6  # the stop logit's position among the head's outputs

@@ -18,11 +18,11 @@ from lerobot.envs.utils import close_envs, preprocess_observation
 from lerobot.policies.factory import get_policy_class, make_policy, make_policy_config, make_pre_post_processors
 from lerobot.policies.pretrained import PreTrainedPolicy
 from safetensors.torch import load_file
+from velocity_dataset import make_velocity_dataset
 
 import lerobot_eam  # noqa: F401  (registers the policy types)
 from datasets_gen.generate import GenerationConfig, generate
 from lerobot_eam.envs.configuration import PandaGraspConfig
-from velocity_dataset import make_velocity_dataset
 
 REPO = "test/eam_protocol"
 VELOCITY_REPO = "test/velocity_protocol"

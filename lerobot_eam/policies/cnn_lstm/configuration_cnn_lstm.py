@@ -7,11 +7,10 @@ import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_eam.envs.configuration import WRIST_CAMERA, GraspSchedule, PandaGraspConfig, image_key
-from lerobot_eam.errors import reported_by_cli
+from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalization
 from lerobot_eam.velocity_labels import VELOCITY_LABEL_FEATURES
 
 logger = logging.getLogger(__name__)
@@ -45,7 +44,7 @@ def steps_for_epochs(num_frames: int, batch_size: int = THESIS_BATCH_SIZE, epoch
 
 @PreTrainedConfig.register_subclass("cnn_lstm")
 @dataclass
-class CNNLSTMConfig(PreTrainedConfig):
+class CNNLSTMConfig(PolicyConfigMixin, PreTrainedConfig):
     """The thesis' velocity baseline (ch. 5.2, Fig. 5.5 / 5.6): eye-in-hand image -> CNN -> LSTM -> velocities + stop.
 
     Per frame the encoder maps the wrist image (``image_key``, RGB float in [0, 1]) to a feature
@@ -97,15 +96,9 @@ class CNNLSTMConfig(PreTrainedConfig):
     """
 
     n_obs_steps: int = 8
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            # Images stay in [0, 1] (the thesis' RGB normalisation; BatchNorm follows the first
-            # conv); the state is read as the absolute TCP and the action is an absolute target.
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.IDENTITY,
-            "ACTION": NormalizationMode.IDENTITY,
-        }
-    )
+    # Images stay in [0, 1] (the thesis' RGB normalisation; BatchNorm follows the first
+    # conv); the state is read as the absolute TCP and the action is an absolute target.
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=identity_normalization)
 
     encoder: str = PLAIN_ENCODER
     conv_channels: list[int] = field(default_factory=lambda: [16, 32, 64])
@@ -120,11 +113,6 @@ class CNNLSTMConfig(PreTrainedConfig):
 
     optimizer_lr: float = 4e-4
     optimizer_weight_decay: float = 1e-7
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        with reported_by_cli():  # the message, not draccus' "Couldn't instantiate", ends the CLI output
-            self._check_values()
 
     def _check_values(self) -> None:
         order = self.group_order()
@@ -166,16 +154,6 @@ class CNNLSTMConfig(PreTrainedConfig):
     @property
     def action_delta_indices(self) -> None:
         return None  # trained on the velocity labels, not on action chunks
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> AdamConfig:
-        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
-
-    def get_scheduler_preset(self) -> None:
-        return None
 
     def validate_features(self) -> None:
         images = self.image_features

@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_eam.envs.configuration import (
@@ -18,7 +17,7 @@ from lerobot_eam.envs.configuration import (
     PandaGraspConfig,
     recorded_env_config,
 )
-from lerobot_eam.errors import reported_by_cli
+from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalization
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
 logger = logging.getLogger(__name__)
@@ -33,7 +32,7 @@ LEGACY_LABEL_KEY = "grasp_target"
 
 @PreTrainedConfig.register_subclass("eam")
 @dataclass
-class EAMConfig(PreTrainedConfig, WorkspaceConfig):
+class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     """Spatially Equivariant Action Maps (thesis ch. 7).
 
     A fully convolutional backbone maps the top image (``image_key``) to an action map aligned with
@@ -111,15 +110,9 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     """
 
     n_obs_steps: int = 1
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            # The network sees images in [0, 1] (its BatchNorm takes care of scale) and the action
-            # head emits absolute base-frame targets, so nothing is normalized.
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.IDENTITY,
-            "ACTION": NormalizationMode.IDENTITY,
-        }
-    )
+    # The network sees images in [0, 1] (its BatchNorm takes care of scale) and the action
+    # head emits absolute base-frame targets, so nothing is normalized.
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=identity_normalization)
 
     backbone: str = "unet"
     base_width: int | None = None
@@ -149,11 +142,6 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     # Thesis 8.1: Adam, lr 1e-3, weight decay 1e-7.
     optimizer_lr: float = 1e-3
     optimizer_weight_decay: float = 1e-7
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        with reported_by_cli():  # the message, not draccus' "Couldn't instantiate", ends the CLI output
-            self._check_values()
 
     def _check_values(self) -> None:
         from lerobot_eam.backbones import from_name
@@ -210,16 +198,6 @@ class EAMConfig(PreTrainedConfig, WorkspaceConfig):
     @property
     def action_delta_indices(self) -> None:
         # No action chunks: the label is the grasp point, so LeRobot never decodes extra frames.
-        return None
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> AdamConfig:
-        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
-
-    def get_scheduler_preset(self) -> None:
         return None
 
     def validate_features(self) -> None:
