@@ -18,7 +18,7 @@ from datasets_gen.generate import GenerationConfig
 from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import OBJECTS, ROTATIONS, PandaGraspConfig
 
-GENERATION_FLAGS = ("repo_id", "num_locations", "grasps_per_location", "seed", "video", "checkpoint_every")
+GENERATION_FLAGS = ("repo_id", "expert", "num_locations", "grasps_per_location", "seed", "video", "checkpoint_every")
 # The env fields a dataset is generated with; the other PandaGraspConfig fields keep their defaults.
 ENV_FLAGS = {
     "object": cli("target shape", choices=OBJECTS),
@@ -56,7 +56,8 @@ def default_hub_dir() -> str:
 def _generate_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m datasets_gen",
-        description="Record scripted-expert grasp demonstrations as a LeRobotDataset v3 "
+        description="Record scripted-expert grasp demonstrations (--expert grasp) or the velocity baseline's straight "
+        "approaches (--expert velocity) as a LeRobotDataset v3 "
         "(sub-commands: `merge` combines shards, `repair` rolls back a killed write, `push` publishes a dataset).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )

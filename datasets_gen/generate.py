@@ -24,7 +24,7 @@ import os
 import shutil
 import signal
 import threading
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import datasets
@@ -36,12 +36,33 @@ from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import GENERATION_FILE, PandaGraspConfig, image_key
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
+from lerobot_eam.velocity_expert import VelocityExpert, velocity_labels
+from lerobot_eam.velocity_labels import (
+    EE_POSITION_KEY,
+    OBJECT_POSITION_KEY,
+    STOP_KEY,
+    VELOCITY_KEY,
+    VELOCITY_LABEL_FEATURES,
+)
 
 logger = logging.getLogger(__name__)
 
 STATE_NAMES = ["x", "y", "z", "yaw", "gripper"]
 GRASP_TARGET_KEY = "grasp_target"
 MAX_ATTEMPTS_PER_EPISODE = 20
+# ``grasp``: the EAM demonstrations (hover, descend, close, lift from the parked arm);
+# ``velocity``: the velocity baseline's straight approaches from a random start pose, with its labels
+# (lerobot_eam.velocity_expert).
+EXPERTS = ("grasp", "velocity")
+# What a velocity dataset needs of the env, set whatever the env flags say: the random start pose
+# and the eye-in-hand camera the velocity policy sees through; no live top image (that policy
+# never reads it and it is the costly render of a step).
+VELOCITY_ENV = {"start_pose": "random", "wrist_camera": True, "live_camera": False}
+# Settings added after datasets were made: left out of the identity at these values (the only
+# ones those datasets had), so such datasets keep their identity, and with it ``--resume`` and the
+# experiment runner's caches keyed by it.
+LATE_DEFAULTS = {"expert": "grasp"}
+LATE_ENV_DEFAULTS = {"start_pose": "home"}
 
 
 class GenerationError(RuntimeError):
@@ -67,8 +88,17 @@ class GenerationConfig:
     checkpoint_every: int = field(
         default=5, metadata=cli("ignored, kept for old command lines: every episode is committed as it is recorded")
     )
+    expert: str = field(
+        default="grasp",
+        metadata=cli("grasp: EAM's hover-descend-grasp from the parked arm; velocity: straight approaches from a "
+                     "random start pose with velocity and stop labels (sets --wrist-camera)", choices=EXPERTS),
+    )
 
     def __post_init__(self) -> None:
+        if self.expert not in EXPERTS:
+            raise GenerationError(f"--expert must be one of {EXPERTS}, got {self.expert!r}")
+        if self.expert == "velocity":
+            self.env = replace(self.env, **VELOCITY_ENV)
         if self.num_locations < 1:
             raise GenerationError(f"--num-locations must be >= 1, got {self.num_locations}")
         if self.grasps_per_location < 1:
@@ -91,6 +121,10 @@ class GenerationConfig:
         d = asdict(self)
         for k in ("root", "checkpoint_every", "num_locations"):
             d.pop(k)
+        for values, defaults in ((d, LATE_DEFAULTS), (d["env"], LATE_ENV_DEFAULTS)):
+            for k, v in defaults.items():
+                if values[k] == v:
+                    values.pop(k)
         return d
 
 
@@ -126,7 +160,12 @@ def derive_seed(*parts: int) -> int:
     return int.from_bytes(h[:4], "little")
 
 
-def dataset_features(env_cfg: PandaGraspConfig, video: bool) -> dict:
+def recorded_expert(record: dict) -> str:
+    """The expert a generation record's dataset was made with (records without one: ``grasp``)."""
+    return record["identity"].get("expert", LATE_DEFAULTS["expert"])
+
+
+def dataset_features(env_cfg: PandaGraspConfig, video: bool, expert: str = "grasp") -> dict:
     n = env_cfg.image_size
     img = {"dtype": "video" if video else "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]}
     feats = {image_key(c): dict(img) for c in env_cfg.camera_names}
@@ -134,6 +173,8 @@ def dataset_features(env_cfg: PandaGraspConfig, video: bool) -> dict:
     feats["action"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.
     feats[GRASP_TARGET_KEY] = {"dtype": "float32", "shape": (4,), "names": ["x", "y", "z", "yaw"]}
+    if expert == "velocity":
+        feats.update({k: {**v, "shape": tuple(v["shape"])} for k, v in VELOCITY_LABEL_FEATURES.items()})
     return feats
 
 
@@ -159,12 +200,18 @@ def config_from_record(record: dict, root: Path) -> GenerationConfig:
     return GenerationConfig(
         repo_id=ident["repo_id"], root=str(root), num_locations=max(1, total // ident["grasps_per_location"]),
         grasps_per_location=ident["grasps_per_location"], seed=ident["seed"], video=ident["video"],
-        env=PandaGraspConfig.from_dict(ident["env"]),
+        env=PandaGraspConfig.from_dict(ident["env"]), expert=recorded_expert(record),
     )
 
 
 def write_record(root: Path, record: dict) -> None:
     store.write_atomic(root / GENERATION_FILE, json.dumps(record, indent=1))
+
+
+VELOCITY_CARD_LINE = (
+    "- `velocity` [vx, vy, vz, wx, wy, wz] (m/s, rad/s: the TCP's motion to the next frame), `stop` (1 from the first "
+    "frame within grasping distance of the grasp point), `object_position`, `ee_position` (m): labels, base frame"
+)
 
 
 def write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
@@ -178,8 +225,10 @@ def write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
         "",
         f"- episodes: {record['num_episodes']}{shard} ({len(record['episodes'])} recorded, "
         f"{record['failed_attempts']} failed expert attempts dropped)",
-        f"- features: {', '.join(dataset_features(cfg.env, cfg.video))}",
+        f"- expert: `{cfg.expert}`",
+        f"- features: {', '.join(dataset_features(cfg.env, cfg.video, cfg.expert))}",
         "- `grasp_target`: [x, y, z, yaw] of the expert's grasp point (base frame, m, rad); a label, not an observation",
+        *([VELOCITY_CARD_LINE] if cfg.expert == "velocity" else []),
         "",
         "## Generation parameters",
         "",
@@ -252,6 +301,11 @@ def check_record(root: Path, record: dict | None, cfg: GenerationConfig, start: 
         raise GenerationError(f"{root} exists but was not written by datasets_gen ({GENERATION_FILE} missing)")
     if record is None:
         return
+    if recorded_expert(record) != cfg.expert:
+        raise GenerationError(
+            f"--root {root} holds --expert {recorded_expert(record)} demonstrations and --resume asks for --expert "
+            f"{cfg.expert}: one dataset never mixes experts; pass --expert {recorded_expert(record)} or choose another --root"
+        )
     if record["identity"] != json.loads(json.dumps(cfg.identity())):
         raise GenerationError(
             f"--resume with different parameters than {root} was generated with: "
@@ -364,7 +418,7 @@ def _create_empty(root: Path, cfg: GenerationConfig, record: dict) -> None:
 
     new, _, _ = swap_paths(root)
     ds = LeRobotDataset.create(
-        cfg.repo_id, fps=cfg.env.fps, features=dataset_features(cfg.env, cfg.video), root=new,
+        cfg.repo_id, fps=cfg.env.fps, features=dataset_features(cfg.env, cfg.video, cfg.expert), root=new,
         use_videos=cfg.video, robot_type="panda",
     )
     ds.finalize()
@@ -410,11 +464,11 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
     """Frames and record entry of one successful expert episode for (location, grasp); failed attempts are dropped."""
     location_seed = derive_seed(cfg.seed, loc)
     task = env.task
+    velocity = cfg.expert == "velocity"
     for attempt in range(MAX_ATTEMPTS_PER_EPISODE):
-        expert = ScriptedGraspExpert(
-            np.random.default_rng(derive_seed(cfg.seed, loc, grasp_idx, attempt)),
-            schedule=cfg.env.schedule,
-        )
+        rng = np.random.default_rng(derive_seed(cfg.seed, loc, grasp_idx, attempt))
+        expert_cls = VelocityExpert if velocity else ScriptedGraspExpert
+        expert = expert_cls(rng, schedule=cfg.env.schedule)
         frames: list[dict] = []
 
         def keep(obs, action, info, _frames=frames, _expert=expert):
@@ -422,11 +476,19 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
             frame["observation.state"] = obs["agent_pos"].astype(np.float32)
             frame["action"] = action.astype(np.float32)
             frame[GRASP_TARGET_KEY] = _expert.grasp.astype(np.float32)
+            if velocity:
+                frame[OBJECT_POSITION_KEY] = env.target_pose_now()[:3].astype(np.float32)
+                frame[EE_POSITION_KEY] = frame["observation.state"][:3].copy()
             frame["task"] = task
             _frames.append(frame)
 
-        # The env seed depends on the location only: every grasp of a location sees the same scene.
+        # The env seed depends on the location only: every grasp of a location sees the same scene
+        # (and, for the velocity expert, starts from the same pose, thesis 5.1).
         success, reached, grasp, _ = run_expert_episode(env, expert, seed=location_seed, record=keep)
+        if velocity and success:
+            success = expert.path_in_view  # never seen false, but a demonstration must keep it
+        if velocity and success:
+            _add_velocity_labels(frames, env, grasp, cfg.env.fps)
         if success:
             return frames, {
                 "location": loc,
@@ -442,6 +504,14 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
         "check the env parameters (region, object, distractors)"
     )
 
+
+def _add_velocity_labels(frames: list[dict], env: PandaGraspEnv, grasp: np.ndarray, fps: int) -> None:
+    """The velocity and stop labels of a recorded episode, from its recorded TCP states and the
+    TCP after the last step (what the env's state is once the rollout ends)."""
+    path = np.stack([f["observation.state"][:4] for f in frames] + [env.tcp_state()[:4]])
+    vel, stop = velocity_labels(path, fps, grasp[:3])
+    for frame, v, s in zip(frames, vel, stop, strict=True):
+        frame[VELOCITY_KEY], frame[STOP_KEY] = v, s
 
 
 class _DeferredSigint:
@@ -469,6 +539,7 @@ class _DeferredSigint:
 
 
 __all__ = [
+    "EXPERTS",
     "GENERATION_FILE",
     "GenerationConfig",
     "GenerationError",
@@ -483,6 +554,7 @@ __all__ = [
     "generate_slice",
     "open_dataset",
     "read_generation_record",
+    "recorded_expert",
     "repair_root",
     "swap_paths",
     "write_card",

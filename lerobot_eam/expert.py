@@ -59,16 +59,25 @@ class ScriptedGraspExpert:
             raise RuntimeError("call plan(env) after reset() before asking for actions")
         return schedule_action(self.schedule, step, self.grasp)
 
+    @property
+    def total_steps(self) -> int:
+        """Steps of the planned episode (the schedule's: the same for every plan)."""
+        return self.schedule.total_steps
 
-def run_expert_episode(env: PandaGraspEnv, expert: ScriptedGraspExpert, seed: int, record=None):
+
+def run_expert_episode(env: PandaGraspEnv, expert, seed: int, record=None):
     """Roll out one expert episode; ``record(obs, action, info)`` is called per step before it runs.
+
+    ``expert``: anything with ``plan(env)`` (called after the reset), ``action(step)`` and
+    ``total_steps`` (read after the plan), e.g. :class:`ScriptedGraspExpert` or
+    :class:`lerobot_eam.velocity_expert.VelocityExpert`.
 
     Returns (success, reached, grasp, frames) where frames counts the steps taken.
     """
     obs, info = env.reset(seed=seed)
     grasp = expert.plan(env)
     success = reached = False
-    steps = expert.schedule.total_steps
+    steps = expert.total_steps
     for t in range(steps):
         action = expert.action(t)
         if record is not None:

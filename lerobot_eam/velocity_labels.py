@@ -19,6 +19,9 @@ VELOCITY_NAMES = ["vx", "vy", "vz", "wx", "wy", "wz"]
 # 1.0 once the TCP is within grasping distance of its grasp point (the thesis' distance sensor),
 # else 0.0.
 STOP_KEY = "stop"
+# That grasping distance, metres (TCP to grasp point): the velocity expert's default
+# (lerobot_eam/velocity_expert.py says why this value).
+DEFAULT_STOP_DISTANCE_M = 0.01
 STOP_NAMES = ["stop"]
 
 # Auxiliary outputs of the thesis' network (not in its loss weighting beyond MSE): the target

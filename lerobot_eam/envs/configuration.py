@@ -25,6 +25,7 @@ logger = logging.getLogger(__name__)
 OBJECTS = ("cube", "rect")
 ROTATIONS = ("none", "90", "random")
 NAMED_REGIONS = ("full", "lower20", "left", "right")
+START_POSES = ("home", "random")
 
 # Half extents (object x, y, z) in metres. "rect": long axis along object x, so at yaw 0 it lies
 # along base x = the image's vertical axis ("vertical rectangle" of the thesis).
@@ -115,7 +116,14 @@ class PandaGraspConfig(WorkspaceConfig):
             straight-line TCP motion (overall, vertical, yaw). The vertical limit is the lower
             one because a fast lift near the robot base swings the folded arm enough to shake a
             rectangle out of the fingers.
-        episode_length: steps before truncation (``max_episode_steps``).
+        start_pose: where the TCP starts at reset: ``"home"`` (the parked arm, outside the top
+            camera's view) or ``"random"`` (thesis 5.1: the gripper pointing straight down at yaw 0,
+            at a random position above the workspace from which the whole top face of the target
+            projects into the wrist camera's image; drawn from the reset seed, after the objects).
+            Either way ``top_home`` is rendered with the arm parked, before it moves to a random
+            start, so EAM sees the same unoccluded view.
+        episode_length: steps before truncation (``max_episode_steps``). The thesis' success
+            (``is_thesis_success``) is also judged at this step when the gripper never closed.
         terminate_on_success: end the episode once the object is lifted and held.
         render_size: side of ``render()`` frames (overview camera), pixels.
         yaw_tolerance_deg: the largest grasp yaw error, degrees, that ``is_reached`` and
@@ -128,8 +136,8 @@ class PandaGraspConfig(WorkspaceConfig):
         episode_log: if set, a JSONL file to which every finished episode appends its seed, true
             target pose, TCP and commanded (x, y) at the close, the TCP's and the commanded yaw
             error at the close (``yaw_error_deg``, ``cmd_yaw_error_deg``), ``is_reached``,
-            ``is_aimed`` and ``is_success`` (how the thesis' reach metric gets out of
-            ``lerobot-eval``, which only aggregates success).
+            ``is_aimed``, ``is_thesis_success``, ``is_stopped`` and ``is_success`` (how the thesis'
+            metrics get out of ``lerobot-eval``, which only aggregates success).
     """
 
     object: str = "cube"
@@ -145,6 +153,7 @@ class PandaGraspConfig(WorkspaceConfig):
     max_tcp_speed_m_s: float = 0.6
     max_tcp_z_speed_m_s: float = 0.25
     max_yaw_rate_rad_s: float = 3.0
+    start_pose: str = "home"
     episode_length: int = 45
     terminate_on_success: bool = True
     render_size: int = 256
@@ -169,6 +178,8 @@ class PandaGraspConfig(WorkspaceConfig):
             raise ValueError(f"image_size must be in [8, 1024] px, got {self.image_size}")
         if self.fps <= 0 or self.physics_substeps <= 0:
             raise ValueError(f"fps and physics_substeps must be positive, got {self.fps}, {self.physics_substeps}")
+        if self.start_pose not in START_POSES:
+            raise ValueError(f"start_pose must be one of {START_POSES}, got {self.start_pose!r}")
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         half_period_deg = math.degrees(self.grasp_yaw_period_rad) / 2
@@ -294,6 +305,7 @@ __all__ = [
     "GENERATION_FILE",
     "HOME_IMAGE_KEY",
     "OBJECT_HALF_SIZES_M",
+    "START_POSES",
     "GraspSchedule",
     "PandaGraspConfig",
     "image_key",

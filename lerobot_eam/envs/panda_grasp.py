@@ -20,7 +20,7 @@ from lerobot_eam.envs.configuration import (  # noqa: E402
     WRIST_CAMERA,
     PandaGraspConfig,
 )
-from lerobot_eam.envs.ik import TcpIK  # noqa: E402
+from lerobot_eam.envs.ik import TcpIK, tcp_rotation  # noqa: E402
 from lerobot_eam.envs.scene import (  # noqa: E402
     ARM_JOINTS,
     DISTRACTOR_PALETTE,
@@ -41,6 +41,13 @@ SETTLE_STEPS = 50  # physics steps at reset so that objects rest on the table
 # The yaw errors of ``info`` before the gripper closes: a float (vector envs batch info by type) that
 # no error takes, not NaN (NaN != NaN would fail gymnasium's determinism check of ``info``).
 NOT_CLOSED = -1.0
+# The random start pose (``start_pose="random"``): TCP height above the table and horizontal
+# distance from the target's centre, metres. Low enough that the 64 px wrist image resolves the
+# object, high enough for a straight approach that descends mostly vertically onto it.
+START_HEIGHT_RANGE_M = (0.20, 0.30)
+START_MAX_OFFSET_M = 0.10
+START_IK_ITERATIONS = 60
+START_MAX_TRIES = 200
 
 
 def wrap_half_turn(angle_rad: float) -> float:
@@ -133,7 +140,8 @@ class PandaGraspEnv(gym.Env):
             workspace=self.workspace,
             target_half_size_m=config.object_half_size_m,
             num_distractors=config.distractors,
-            wrist_camera=config.wrist_camera,
+            # The random start pose is checked against the wrist camera's view, rendered or not.
+            wrist_camera=config.wrist_camera or config.start_pose == "random",
             render_width_px=config.render_size,
             render_height_px=config.render_size,
         )
@@ -148,6 +156,8 @@ class PandaGraspEnv(gym.Env):
         self._target_qpos_adr = self.model.joint("target_joint").qposadr[0]
         self._target_body = self.model.body("target").id
         self._tcp_site = self.model.site("tcp").id
+        self._wrist_cam = self.model.camera("wrist").id if scene.wrist_camera else None
+        self._hand_mask: np.ndarray | None = None
         self._distractor_geoms = [self.model.geom(f"distractor_{i}_geom").id for i in range(config.distractors)]
         self._distractor_qpos_adr = [
             self.model.joint(f"distractor_{i}_joint").qposadr[0] for i in range(config.distractors)
@@ -280,9 +290,11 @@ class PandaGraspEnv(gym.Env):
         for _ in range(SETTLE_STEPS):
             mujoco.mj_step(self.model, self.data)
 
+        # Rendered with the arm parked, before a random start moves it into the view.
+        self._home_image = self._render_camera("top")
+        self._cmd_arm_q = PARK_QPOS.copy() if self.config.start_pose == "home" else self._place_at_random_start()
         self._cmd_pos = self.data.site_xpos[self._tcp_site].copy()
         self._cmd_yaw = 0.0
-        self._cmd_arm_q = PARK_QPOS.copy()
         self._target_z0 = float(self.data.xpos[self._target_body][2])
         self._held_steps = 0
         self._gripper_closed = False
@@ -294,10 +306,12 @@ class PandaGraspEnv(gym.Env):
         self._yaw_error_deg = NOT_CLOSED
         self._cmd_yaw_error_deg = NOT_CLOSED
         self._is_aimed = False
+        self._is_stopped = False
+        self._is_thesis_success = False
         self._steps = 0
         self._ik_error_m = 0.0
-        self._home_image = self._render_camera("top")
-        return self._observation(self._home_image), self._info()
+        live = self._home_image if self.config.start_pose == "home" else self._render_camera("top")
+        return self._observation(live), self._info()
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -328,6 +342,10 @@ class PandaGraspEnv(gym.Env):
         self._gripper_closed = grip >= 0.5
         if closing_now:
             self._judge_close(target_pos, target_yaw)
+        if grip >= 0.5 and not self._is_stopped:
+            # The thesis' stop: the first close freezes its arm, so where the TCP is now decides.
+            self._is_stopped = True
+            self._is_thesis_success = self._tcp_in_grasp_region()
         n = self.config.physics_substeps
         for i in range(n):
             # Interpolating joint targets over the substeps keeps the servo torques smooth.
@@ -342,6 +360,8 @@ class PandaGraspEnv(gym.Env):
         self._is_success = self._held_steps >= self.config.success_hold_steps
         self._ever_success = self._ever_success or self._is_success
         self._steps += 1
+        if self._steps == self.config.episode_length and not self._is_stopped:
+            self._is_thesis_success = self._tcp_in_grasp_region()
         terminated = bool(self._is_success and self.config.terminate_on_success)
         obs = self._observation(self._render_camera("top") if self.config.live_camera else None)
         return obs, float(self._is_success), terminated, False, self._info()
@@ -366,6 +386,8 @@ class PandaGraspEnv(gym.Env):
             "cmd_yaw_error_deg": _rounded_or_none(self._cmd_yaw_error_deg),
             "is_reached": bool(self._is_reached),
             "is_aimed": bool(self._is_aimed),
+            "is_thesis_success": bool(self._is_thesis_success),
+            "is_stopped": bool(self._is_stopped),
             "is_success": bool(self._ever_success),
             "steps": self._steps,
         }
@@ -462,11 +484,103 @@ class PandaGraspEnv(gym.Env):
             "is_success": bool(self._is_success),
             "is_reached": bool(self._is_reached),
             "is_aimed": bool(self._is_aimed),
+            "is_thesis_success": bool(self._is_thesis_success),
+            "is_stopped": bool(self._is_stopped),
             "yaw_error_deg": float(self._yaw_error_deg),
             "cmd_yaw_error_deg": float(self._cmd_yaw_error_deg),
             "target_pose": self._target_pose.astype(np.float32),
             "ik_error_m": float(self._ik_error_m),
         }
+
+    def _place_at_random_start(self) -> np.ndarray:
+        """Put the arm at a random start pose (``start_pose="random"``); returns its 7 joint angles.
+
+        Rejection sampling from ``np_random``: a TCP position above the target (height
+        :data:`START_HEIGHT_RANGE_M`, within :data:`START_MAX_OFFSET_M` horizontally, inside the
+        workspace) pointing straight down at yaw 0, kept when IK reaches it within 2 mm and the
+        target's top face lies inside the wrist image.
+        """
+        ws, (tx, ty, _) = self.workspace, self._target_pose
+        for _ in range(START_MAX_TRIES):
+            r = START_MAX_OFFSET_M * math.sqrt(self.np_random.uniform())
+            a = self.np_random.uniform(-math.pi, math.pi)
+            pos = np.array([
+                float(np.clip(tx + r * math.cos(a), ws.x_min_m, ws.x_max_m)),
+                float(np.clip(ty + r * math.sin(a), ws.y_min_m, ws.y_max_m)),
+                self.np_random.uniform(*START_HEIGHT_RANGE_M),
+            ])
+            self.ik.reset(PARK_QPOS)
+            q = self.ik.solve(pos, 0.0, iterations=START_IK_ITERATIONS)
+            if self.ik.position_error_m(pos) < 2e-3 and self.object_in_wrist_view(pos, 0.0):
+                break
+        else:
+            raise RuntimeError(f"no random start pose sees the target at ({tx:.3f}, {ty:.3f}) m from the wrist camera")
+        self.ik.reset(q)
+        self.data.qpos[self._arm_qpos_idx] = q
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[:7] = q
+        mujoco.mj_forward(self.model, self.data)
+        return q
+
+    def wrist_pixel(self, point_m: np.ndarray, tcp_position_m: np.ndarray, tcp_yaw_rad: float) -> np.ndarray | None:
+        """(row, col) of a base-frame point in the wrist image for a TCP at that pose pointing
+        straight down (pixels, float; row 0 at the top), or None when the point is behind the camera.
+
+        The camera is rigidly mounted on the hand, so its pose follows from the TCP's; this is how
+        a planned path is checked for keeping the object in view before the arm moves.
+        """
+        if self._wrist_cam is None:
+            raise RuntimeError("this env has no wrist camera: set wrist_camera=True (or start_pose='random')")
+        r_tcp = self.data.site_xmat[self._tcp_site].reshape(3, 3)
+        r_cam = self.data.cam_xmat[self._wrist_cam].reshape(3, 3)
+        offset = r_tcp.T @ (self.data.cam_xpos[self._wrist_cam] - self.data.site_xpos[self._tcp_site])
+        r_plan = tcp_rotation(tcp_yaw_rad)
+        cam_pos = np.asarray(tcp_position_m, dtype=np.float64) + r_plan @ offset
+        local = (r_plan @ r_tcp.T @ r_cam).T @ (np.asarray(point_m, dtype=np.float64) - cam_pos)
+        if local[2] >= 0.0:  # MuJoCo cameras look along their -z
+            return None
+        n = self.config.image_size
+        focal_px = 0.5 * n / math.tan(math.radians(self.model.cam_fovy[self._wrist_cam]) / 2)
+        return np.array([n / 2 - focal_px * local[1] / -local[2], n / 2 + focal_px * local[0] / -local[2]])
+
+    def object_in_wrist_view(self, tcp_position_m: np.ndarray, tcp_yaw_rad: float, whole: bool = True) -> bool:
+        """Whether the target's top face (as it lies now) is in the wrist image, clear of the open
+        hand, for a TCP at that pose: all of its 9 corners, edge midpoints and centre
+        (``whole``) or at least one of them (near the grasp the object passes under the hand and
+        out of the camera's side of the image)."""
+        x, y, z, yaw = self.target_pose_now()
+        hx, hy, hz = self.config.object_half_size_m
+        c, s = math.cos(yaw), math.sin(yaw)
+        hand = self._wrist_hand_mask()
+        n = self.config.image_size
+        seen = []
+        for u in (-hx, 0.0, hx):
+            for v in (-hy, 0.0, hy):
+                px = self.wrist_pixel(np.array([x + c * u - s * v, y + s * u + c * v, z + hz]), tcp_position_m, tcp_yaw_rad)
+                seen.append(px is not None and bool(np.all((px >= 0) & (px < n))) and not hand[int(px[0]), int(px[1])])
+        return all(seen) if whole else any(seen)
+
+    def _wrist_hand_mask(self) -> np.ndarray:
+        """Wrist-image pixels (bool, H x W) showing the robot: the hand and the fingers, open.
+
+        Fixed for the rigidly mounted camera, so rendered once, at the first call (from
+        :meth:`reset`, fingers open), and dilated by a pixel.
+        """
+        if self._hand_mask is None:
+            self._renderer.enable_segmentation_rendering()
+            try:
+                self._renderer.update_scene(self.data, "wrist")
+                seg = self._renderer.render()
+            finally:
+                self._renderer.disable_segmentation_rendering()
+            robot = np.isin(seg[..., 0], self._robot_geoms) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)
+            grown = robot.copy()
+            grown[1:] |= robot[:-1]
+            grown[:-1] |= robot[1:]
+            grown[:, 1:] |= grown[:, :-1].copy()
+            grown[:, :-1] |= grown[:, 1:].copy()
+            self._hand_mask = grown
+        return self._hand_mask
 
     def robot_pixels_in_view(self) -> int:
         """Number of top-camera pixels showing any robot geom (segmentation render)."""
