@@ -13,7 +13,10 @@ within the env's ``yaw_tolerance_deg``), ``is_aimed`` (the commanded grasp point
 commanded yaw within the tolerance: the policy's accuracy without the arm's physics) and
 ``is_success`` (lifted and held); and the yaw errors at the close, per episode and their medians
 (degrees, modulo the object's grasp period; see
-:class:`lerobot_eam.envs.panda_grasp.PandaGraspEnv`). Since the yaw condition exists a fixed-yaw
+:class:`lerobot_eam.envs.panda_grasp.PandaGraspEnv`). The thesis' velocity-baseline metrics
+(chapter 6): ``is_thesis_success`` (TCP inside the grasp region when the policy stopped, i.e.
+first closed the gripper, or at the episode's last step if it never did), ``is_stopped`` and the
+stopping accuracy of Eq. 6.1 (:func:`stopping_accuracy`). Since the yaw condition exists a fixed-yaw
 policy on rotated rectangles is reached / aimed only where the rotation is within the tolerance.
 """
 
@@ -197,6 +200,26 @@ def _median_or_none(values: list | None) -> float | None:
     return float(np.median(kept)) if kept else None
 
 
+def stopping_accuracy(episodes: list[dict]) -> float | None:
+    """Thesis Eq. 6.1, A_s = C_ts / C_t: of the episodes that succeeded by the thesis' metric
+    (``is_thesis_success``), the fraction, in [0, 1], that succeeded by stopping (``is_stopped``)
+    rather than by ending inside the grasp region; None when none succeeded.
+
+    ``episodes``: rows of the env's episode log (``--env.episode_log``), e.g. from
+    :func:`evaluated_episodes`.
+
+    Example:
+        >>> stopping_accuracy([{"is_thesis_success": True, "is_stopped": True},
+        ...                    {"is_thesis_success": True, "is_stopped": False},
+        ...                    {"is_thesis_success": False, "is_stopped": True}])
+        0.5
+    """
+    successful = [r for r in episodes if r["is_thesis_success"]]
+    if not successful:
+        return None
+    return sum(bool(r["is_stopped"]) for r in successful) / len(successful)
+
+
 def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
     """Counts and percentages of reached / lifted / aimed ``episodes`` (aimed: None for logs from before
     the metric existed), with lerobot-eval's own ``pc_success`` and ``eval_s`` from ``eval_info.json``.
@@ -204,7 +227,9 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
     Yaw errors (degrees): ``yaw_error_deg`` / ``cmd_yaw_error_deg`` list one value per episode
     (None where the gripper never closed) and ``median_yaw_error_deg`` /
     ``median_cmd_yaw_error_deg`` their medians over the episodes that closed; all None for logs
-    from before the yaw errors were logged.
+    from before the yaw errors were logged. ``thesis_success`` / ``stopped`` (counts),
+    ``is_thesis_success_pct`` and ``stopping_accuracy`` (:func:`stopping_accuracy`): None for logs
+    from before those metrics existed.
     """
     n = len(episodes)
     info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
@@ -212,6 +237,8 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
     lifted = sum(bool(r["is_success"]) for r in episodes)
     aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
     yaw = {k: [r[k] for r in episodes] if all(k in r for r in episodes) else None for k in YAW_ERROR_KEYS}
+    thesis = all("is_thesis_success" in r and "is_stopped" in r for r in episodes)
+    thesis_success = sum(bool(r["is_thesis_success"]) for r in episodes) if thesis else None
     return {
         "seeds": [episodes[0]["seed"], episodes[-1]["seed"]],
         "n": n,
@@ -223,6 +250,10 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
         "is_aimed_pct": None if aimed is None else 100.0 * aimed / n,
         **yaw,
         **{f"median_{k}": _median_or_none(v) for k, v in yaw.items()},
+        "thesis_success": thesis_success,
+        "is_thesis_success_pct": None if thesis_success is None else 100.0 * thesis_success / n,
+        "stopped": sum(bool(r["is_stopped"]) for r in episodes) if thesis else None,
+        "stopping_accuracy": stopping_accuracy(episodes) if thesis else None,
         "pc_success_lerobot": info.get("pc_success"),
         "lerobot_eval_s": info.get("eval_s"),
     }

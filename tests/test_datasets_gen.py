@@ -236,7 +236,7 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
     assert {a.option_strings[0] for a in flags.values()} == {
         "--repo-id", "--hub-dir", "--root", "--num-locations", "--grasps-per-location", "--object", "--rotation",
         "--region", "--distractors", "--image-size", "--fps", "--seed", "--video", "--wrist-camera", "--resume",
-        "--checkpoint-every", "--no-progress", "--workers", "--shard",
+        "--checkpoint-every", "--no-progress", "--workers", "--shard", "--expert",
     }
     for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
         for f in fields(cls):
@@ -244,6 +244,7 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
                 assert flags[f.name].default == f.default, f.name
     assert flags["object"].default == PandaGraspConfig().object == "cube"
     assert flags["object"].choices == ("cube", "rect")
+    assert flags["expert"].default == "grasp" and flags["expert"].choices == ("grasp", "velocity")
     assert flags["repo_id"].required
 
 
