@@ -107,6 +107,10 @@ class PandaGraspEnv(gym.Env):
         [0, period/2] modulo the target's
         :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`, and
         :data:`NOT_CLOSED` until the gripper closes; ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
+        The thesis' velocity-baseline metrics (chapter 6): ``is_stopped`` (the gripper has been
+        told to close: a velocity policy's stop) and ``is_thesis_success`` (the TCP was inside the
+        target's grasp region, below its top face, at that first close, or, if it never closed,
+        after step ``config.episode_length``; no yaw condition, as in the thesis).
 
         Because of the yaw condition, a fixed-yaw grasp of a rotated rectangle is neither reached
         nor aimed once the rotation exceeds the tolerance, even with the TCP on the object's centre
@@ -567,13 +571,7 @@ class PandaGraspEnv(gym.Env):
         :meth:`reset`, fingers open), and dilated by a pixel.
         """
         if self._hand_mask is None:
-            self._renderer.enable_segmentation_rendering()
-            try:
-                self._renderer.update_scene(self.data, "wrist")
-                seg = self._renderer.render()
-            finally:
-                self._renderer.disable_segmentation_rendering()
-            robot = np.isin(seg[..., 0], self._robot_geoms) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)
+            robot = self._robot_mask("wrist")
             grown = robot.copy()
             grown[1:] |= robot[:-1]
             grown[:-1] |= robot[1:]
@@ -582,13 +580,16 @@ class PandaGraspEnv(gym.Env):
             self._hand_mask = grown
         return self._hand_mask
 
-    def robot_pixels_in_view(self) -> int:
-        """Number of top-camera pixels showing any robot geom (segmentation render)."""
+    def _robot_mask(self, camera: str) -> np.ndarray:
+        """Pixels (bool, H x W) of ``camera``'s image showing any robot geom (segmentation render)."""
         self._renderer.enable_segmentation_rendering()
         try:
-            self._renderer.update_scene(self.data, "top")
+            self._renderer.update_scene(self.data, camera)
             seg = self._renderer.render()
         finally:
             self._renderer.disable_segmentation_rendering()
-        geom_ids = seg[..., 0][seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM]
-        return int(np.isin(geom_ids, self._robot_geoms).sum())
+        return np.isin(seg[..., 0], self._robot_geoms) & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)
+
+    def robot_pixels_in_view(self) -> int:
+        """Number of top-camera pixels showing any robot geom (segmentation render)."""
+        return int(self._robot_mask("top").sum())
