@@ -24,6 +24,17 @@ Labels (keys and shapes in :mod:`lerobot_eam.velocity_labels`), base frame, from
   after it are the close and lift the velocity policy plays itself once it stops).
 - ``object_position[t]`` = the target's centre, ``ee_position[t]`` = the TCP position (metres).
 
+The stop distance (:data:`~lerobot_eam.velocity_labels.DEFAULT_STOP_DISTANCE_M`, 1 cm) is the
+thesis' "grasping distance": a close anywhere within it lands inside the grasp region, below the
+object's top face. The approach descends at most about 30 degrees off vertical (start heights
+against :data:`~lerobot_eam.envs.panda_grasp.START_MAX_OFFSET_M`), so within 1 cm of the grasp
+point the TCP is within about half a centimetre of it horizontally, and grasp points keep that
+margin from the region's edge (the grasp expert's inner half); vertically it is at most 1 cm above
+the object's mid height. A larger distance would label stops above the object or at its edge. The
+measured TCP trails the commanded line by about one frame's step, so the first frame within 1 cm
+is the first close frame, and stop = 1 on every close, lift and hold frame: enough frames to learn
+the stop from (a policy stops at the first of them; the rest are what it then plays itself).
+
 Example:
     >>> env = PandaGraspEnv(PandaGraspConfig(start_pose="random", wrist_camera=True, terminate_on_success=False))
     >>> expert = VelocityExpert(np.random.default_rng(0), schedule=env.config.schedule)
