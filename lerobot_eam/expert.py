@@ -22,8 +22,9 @@ class ScriptedGraspExpert:
     """Plans one grasp per episode from the env's ground truth and plays the schedule.
 
     ``grasp_fraction`` scales the env's grasp region (0.5 = the inner half) so that sampled grasp
-    points keep a margin from its edge. The grasp height is the env config's
-    :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_height_m`. ``schedule`` is in
+    points keep a margin from its edge. The grasp height is the episode's object's
+    (:meth:`~lerobot_eam.envs.panda_grasp.PandaGraspEnv.grasp_height_now`: its mid height, never
+    below the table clearance; the config's fixed ``grasp_height_m`` for fixed-size objects). ``schedule`` is in
     control steps of the env it runs in: for an env at another rate than
     :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS` pass that env config's ``schedule``.
 
@@ -51,7 +52,7 @@ class ScriptedGraspExpert:
         # wrist's turn short and the label unique.
         period = env.config.grasp_yaw_period_rad
         grasp_yaw = wrap_half_turn((yaw + period / 2) % period - period / 2)
-        self.grasp = np.array([gx_w, gy_w, env.config.grasp_height_m, grasp_yaw], dtype=np.float32)
+        self.grasp = np.array([gx_w, gy_w, env.grasp_height_now(), grasp_yaw], dtype=np.float32)
         return self.grasp
 
     def action(self, step: int) -> np.ndarray:

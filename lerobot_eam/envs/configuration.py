@@ -34,6 +34,20 @@ OBJECT_HALF_SIZES_M = {
 }
 # Lowest TCP height of a grasp: the finger tips reach ~7 mm below the TCP and must clear the table.
 MIN_GRASP_HEIGHT_M = 0.012
+# Span of the open parallel-jaw gripper (both fingers at their joint limit), metres.
+GRIPPER_OPENING_M = 0.08
+# ``object_height="random"``: the target's height is drawn uniformly from this range per episode,
+# metres; a fixed ``object_height`` must lie in it too. The lower end keeps the finger pads on the
+# object with the TCP at MIN_GRASP_HEIGHT_M, the upper end keeps the open fingers above the object's
+# top at the schedule's hover height (``GraspSchedule.hover_height_m``).
+OBJECT_HEIGHT_RANGE_M = (0.02, 0.10)
+RANDOM_HEIGHT = "random"
+# Largest ``size_jitter``: at 0.4 the widest side the fingers close across (cube 4 cm x 1.4, rectangle
+# width 3 cm x 1.4) is 5.6 cm, leaving 1.2 cm of clearance on each side inside GRIPPER_OPENING_M,
+# and a rectangle stays longer than wide (9 cm x 0.6 > 3 cm x 1.4), so its long axis and grasp yaw
+# stay defined.
+MAX_SIZE_JITTER = 0.4
+MIN_FINGER_CLEARANCE_M = 0.012
 
 # Control rate of the env (Hz) and the rate the grasp schedule's step counts are given at.
 DEFAULT_FPS = 10
@@ -42,6 +56,11 @@ DEFAULT_FPS = 10
 TOP_CAMERA = "top"
 HOME_CAMERA = "top_home"
 WRIST_CAMERA = "wrist"
+# Keys of the env's ``obs["depth"]`` (``config.depth_camera``): the top camera's depth image as
+# float32 (H, W, 1) heights above the table top, metres; the dataset stores it as
+# ``image_key(TOP_DEPTH_CAMERA)`` etc., flagged as a LeRobot depth map.
+TOP_DEPTH_CAMERA = "top_depth"
+HOME_DEPTH_CAMERA = "top_home_depth"
 
 
 def image_key(camera: str) -> str:
@@ -51,6 +70,8 @@ def image_key(camera: str) -> str:
 
 # What EAM predicts from: the top image taken at reset, with the parked arm outside the view.
 HOME_IMAGE_KEY = image_key(HOME_CAMERA)
+# The home view's depth (heights above the table top, metres), what a depth policy reads beside it.
+HOME_DEPTH_KEY = image_key(HOME_DEPTH_CAMERA)
 
 # A generated dataset's record of its generation parameters, env config included, relative to
 # the dataset root (written by ``datasets_gen``).
@@ -93,6 +114,18 @@ class PandaGraspConfig(WorkspaceConfig):
 
     Attributes:
         object: target shape, ``"cube"`` (4 cm) or ``"rect"`` (9 x 3 x 4 cm box).
+        object_height: the target's height: None (the default) keeps the object's own 4 cm; a number
+            (or its string, as the CLI gives it) is a height in metres within
+            :data:`OBJECT_HEIGHT_RANGE_M`; ``"random"`` draws it uniformly from that range at every
+            reset (from the reset seed's generator, so a seed always gives the same object).
+        size_jitter: footprint variation, a fraction in [0, :data:`MAX_SIZE_JITTER`]: at each reset
+            the cube's side, or the rectangle's length and width independently, are scaled by a
+            factor drawn uniformly from [1 - size_jitter, 1 + size_jitter]. 0 (the default) keeps
+            today's objects. The bound keeps the grasped side within the gripper opening with a
+            margin (see :data:`MAX_SIZE_JITTER`).
+        depth_camera: also observe the top camera's depth as heights above the table top, metres
+            (``obs["depth"]``: ``"top_depth"`` live if ``live_camera``, ``"top_home_depth"`` at
+            reset if ``home_camera``; float32 (H, W, 1), the table top is 0).
         rotation: target yaw at reset: ``"none"`` (0), ``"90"`` (pi/2), ``"random"`` (U[-pi/2, pi/2]).
         distractors: number of other shapes (boxes/cylinders of random size and non-red colour)
             placed anywhere in the workspace without overlapping the target.
@@ -126,13 +159,17 @@ class PandaGraspConfig(WorkspaceConfig):
             falls although the open fingers still straddle the rectangle up to a larger offset:
             the grasp's physics, not the geometric bound, sets the tolerance.
         episode_log: if set, a JSONL file to which every finished episode appends its seed, true
-            target pose, TCP and commanded (x, y) at the close, the TCP's and the commanded yaw
-            error at the close (``yaw_error_deg``, ``cmd_yaw_error_deg``), ``is_reached``,
+            target pose and half size, TCP and commanded (x, y) at the close, the TCP's and the
+            commanded yaw error at the close (``yaw_error_deg``, ``cmd_yaw_error_deg``), the TCP's
+            and the commanded height error at the close against the object's grasp height
+            (``height_error_mm``, ``cmd_height_error_mm``), ``is_reached``,
             ``is_aimed`` and ``is_success`` (how the thesis' reach metric gets out of
             ``lerobot-eval``, which only aggregates success).
     """
 
     object: str = "cube"
+    object_height: str | None = None
+    size_jitter: float = 0.0
     rotation: str = "none"
     distractors: int = 0
     region: str = "full"
@@ -140,6 +177,7 @@ class PandaGraspConfig(WorkspaceConfig):
     live_camera: bool = True
     home_camera: bool = True
     wrist_camera: bool = False
+    depth_camera: bool = False
     fps: int = DEFAULT_FPS
     physics_substeps: int = 50
     max_tcp_speed_m_s: float = 0.6
@@ -154,17 +192,29 @@ class PandaGraspConfig(WorkspaceConfig):
     episode_log: str | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.object_height, (int, float)) and not isinstance(self.object_height, bool):
+            # One spelling for the record: the CLI gives a string, Python callers may pass a number.
+            self.object_height = repr(float(self.object_height))
         self.validate()
 
     def validate(self) -> None:
         if self.object not in OBJECTS:
             raise ValueError(f"object must be one of {OBJECTS}, got {self.object!r}")
+        self.object_height_m  # noqa: B018  (validates object_height)
+        if not (isinstance(self.size_jitter, (int, float)) and 0.0 <= self.size_jitter <= MAX_SIZE_JITTER):
+            raise ValueError(
+                f"size_jitter must be a fraction in [0, {MAX_SIZE_JITTER}] (the grasped side must fit the "
+                f"{GRIPPER_OPENING_M * 100:g} cm gripper opening with {MIN_FINGER_CLEARANCE_M * 1000:g} mm per "
+                f"finger to spare), got {self.size_jitter!r}"
+            )
         if self.rotation not in ROTATIONS:
             raise ValueError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
         if not isinstance(self.distractors, int) or self.distractors < 0 or self.distractors > 8:
             raise ValueError(f"distractors must be an integer in [0, 8], got {self.distractors!r}")
         if not (self.live_camera or self.home_camera or self.wrist_camera):
             raise ValueError("live_camera, home_camera and wrist_camera are all off: the env would observe no image")
+        if self.depth_camera and not (self.live_camera or self.home_camera):
+            raise ValueError("depth_camera needs live_camera or home_camera: depth comes from the top camera")
         if self.image_size < 8 or self.image_size > 1024:
             raise ValueError(f"image_size must be in [8, 1024] px, got {self.image_size}")
         if self.fps <= 0 or self.physics_substeps <= 0:
@@ -190,12 +240,52 @@ class PandaGraspConfig(WorkspaceConfig):
         )
 
     @property
+    def depth_camera_names(self) -> list[str]:
+        """The keys of ``obs["depth"]``, in order (empty unless ``depth_camera``); a dataset stores them
+        as ``observation.images.<key>``, flagged as depth maps."""
+        if not self.depth_camera:
+            return []
+        return ([TOP_DEPTH_CAMERA] if self.live_camera else []) + ([HOME_DEPTH_CAMERA] if self.home_camera else [])
+
+    @property
     def workspace(self) -> Workspace:
         return self.make_workspace(self.image_size)
 
     @property
+    def object_height_m(self) -> float | None:
+        """The fixed target height, metres; None for ``object_height="random"``. Validates the field."""
+        value = self.object_height
+        if value is None:
+            return 2 * OBJECT_HALF_SIZES_M[self.object][2]
+        if value == RANDOM_HEIGHT:
+            return None
+        lo, hi = OBJECT_HEIGHT_RANGE_M
+        try:
+            height = float(value)
+        except (TypeError, ValueError):
+            height = math.nan
+        if not lo <= height <= hi:  # also refuses NaN
+            raise ValueError(
+                f"object_height must be a height in metres within [{lo}, {hi}] or {RANDOM_HEIGHT!r} "
+                f"(uniform over that range per episode), got {value!r}"
+            )
+        return height
+
+    @property
     def object_half_size_m(self) -> tuple[float, float, float]:
-        return OBJECT_HALF_SIZES_M[self.object]
+        """Nominal half extents (object x, y, z) of the target, metres: the object's footprint and
+        :attr:`object_height_m` (the middle of :data:`OBJECT_HEIGHT_RANGE_M` for ``"random"``).
+        The env draws each episode's size around it (``PandaGraspEnv.target_half_size_m``)."""
+        hx, hy, _ = OBJECT_HALF_SIZES_M[self.object]
+        height = self.object_height_m
+        if height is None:
+            height = sum(OBJECT_HEIGHT_RANGE_M) / 2
+        return hx, hy, round(height / 2, 9)  # round: (0.02 + 0.10) / 4 is not 0.03 in floats
+
+    @property
+    def varies_object_size(self) -> bool:
+        """Whether the target's size is drawn per episode (random height or size jitter)."""
+        return self.object_height == RANDOM_HEIGHT or self.size_jitter > 0
 
     @property
     def grasp_yaw_period_rad(self) -> float:
@@ -211,10 +301,13 @@ class PandaGraspConfig(WorkspaceConfig):
 
     @property
     def grasp_height_m(self) -> float:
-        """TCP height of a grasp, base-frame z above the table top, metres: the target's mid height
-        (never below :data:`MIN_GRASP_HEIGHT_M`). The expert grasps there; the EAM policy, which
-        decodes (x, y) and yaw but not the height, takes its default from here."""
-        return max(self.object_half_size_m[2], MIN_GRASP_HEIGHT_M)
+        """Fixed TCP height of a grasp, base-frame z above the table top, metres: the nominal target's
+        grasp height (:func:`grasp_height_for`; with ``object_height="random"`` that of the range's
+        middle height, the best single height for a uniform draw). The expert grasps each episode's
+        own object at ``PandaGraspEnv.grasp_height_now()``, which equals this for fixed-size
+        objects; the EAM policy, which decodes (x, y) and yaw but not the height, takes its
+        default from here."""
+        return grasp_height_for(self.object_half_size_m[2])
 
     @property
     def schedule(self) -> GraspSchedule:
@@ -267,6 +360,13 @@ class PandaGraspConfig(WorkspaceConfig):
         return cls(**values)
 
 
+def grasp_height_for(object_half_height_m: float) -> float:
+    """TCP height at which to grasp a box of that half height standing on the table, base-frame z
+    above the table top, metres: its mid height, never below :data:`MIN_GRASP_HEIGHT_M` (the finger
+    tips reach below the TCP and must clear the table)."""
+    return max(float(object_half_height_m), MIN_GRASP_HEIGHT_M)
+
+
 def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
     """The env config a dataset was generated with, from its :data:`GENERATION_FILE`.
 
@@ -292,10 +392,15 @@ def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
 __all__ = [
     "DEFAULT_FPS",
     "GENERATION_FILE",
+    "GRIPPER_OPENING_M",
+    "HOME_DEPTH_KEY",
     "HOME_IMAGE_KEY",
+    "MAX_SIZE_JITTER",
     "OBJECT_HALF_SIZES_M",
+    "OBJECT_HEIGHT_RANGE_M",
     "GraspSchedule",
     "PandaGraspConfig",
+    "grasp_height_for",
     "image_key",
     "recorded_env_config",
 ]

@@ -16,9 +16,14 @@ from gymnasium import spaces  # noqa: E402
 from lerobot_eam.envs.configuration import (  # noqa: E402
     DEFAULT_FPS,
     HOME_CAMERA,
+    HOME_DEPTH_CAMERA,
+    OBJECT_HEIGHT_RANGE_M,
+    RANDOM_HEIGHT,
     TOP_CAMERA,
+    TOP_DEPTH_CAMERA,
     WRIST_CAMERA,
     PandaGraspConfig,
+    grasp_height_for,
 )
 from lerobot_eam.envs.ik import TcpIK  # noqa: E402
 from lerobot_eam.envs.scene import (  # noqa: E402
@@ -28,8 +33,11 @@ from lerobot_eam.envs.scene import (  # noqa: E402
     FINGER_MAX_OPENING_M,
     PARK_QPOS,
     TABLE_TOP_Z_M,
+    TARGET_MASS_KG,
+    TOP_CAMERA_HEIGHT_M,
     SceneSpec,
     build_model,
+    set_box_size,
 )
 
 # Safe bounds of the action [x, y, z, yaw, gripper]: a margin around the workspace, the TCP never
@@ -86,6 +94,10 @@ class PandaGraspEnv(gym.Env):
         ``config.wrist_camera``.
         ``agent_pos``: float32 [x, y, z, yaw, gripper] of the TCP (base frame, m, rad;
         gripper 0 open .. 1 closed, measured from the finger joints).
+        ``depth`` (only if ``config.depth_camera``): ``{"top_depth": float32 (H, W, 1)}`` the live top
+        camera's depth as heights above the table top (base-frame z, metres; the table is 0) if
+        ``config.live_camera``, plus ``"top_home_depth"`` (taken at reset) if ``config.home_camera``.
+        Pixel (r, c) is the same point as in the RGB images.
     Action: float32 [x, y, z, yaw, gripper]: absolute TCP target in the base frame, clipped to
         safe bounds. ``step`` moves the commanded TCP towards it along a straight line under the
         speed limits, solves IK with mink and runs the physics.
@@ -99,7 +111,13 @@ class PandaGraspEnv(gym.Env):
         ``cmd_yaw_error_deg`` (the commanded yaw against the target's reset yaw), both degrees in
         [0, period/2] modulo the target's
         :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`, and
-        :data:`NOT_CLOSED` until the gripper closes; ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
+        :data:`NOT_CLOSED` until the gripper closes; ``height_error_mm`` (|TCP z - the object's
+        grasp height| at that moment, :meth:`grasp_height_now`) and ``cmd_height_error_mm`` (the
+        same for the commanded z), millimetres, :data:`NOT_CLOSED` until the gripper closes;
+        ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
+
+        Object size: ``config.object_height`` / ``config.size_jitter`` draw the target's size at
+        every reset (:attr:`target_half_size_m`); the compiled model's box is resized in place.
 
         Because of the yaw condition, a fixed-yaw grasp of a rotated rectangle is neither reached
         nor aimed once the rotation exceeds the tolerance, even with the TCP on the object's centre
@@ -147,6 +165,8 @@ class PandaGraspEnv(gym.Env):
         self._finger_qpos_idx = np.array([self.model.joint(j).qposadr[0] for j in FINGER_JOINTS])
         self._target_qpos_adr = self.model.joint("target_joint").qposadr[0]
         self._target_body = self.model.body("target").id
+        self._target_geom = self.model.geom("target_geom").id
+        self._target_half_size_m = np.array(config.object_half_size_m, dtype=np.float64)
         self._tcp_site = self.model.site("tcp").id
         self._distractor_geoms = [self.model.geom(f"distractor_{i}_geom").id for i in range(config.distractors)]
         self._distractor_qpos_adr = [
@@ -174,13 +194,16 @@ class PandaGraspEnv(gym.Env):
         )
         image_space = spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8)
         cams = {c: image_space for c in config.camera_names}
-        self.observation_space = spaces.Dict(
-            {
-                "pixels": spaces.Dict(cams),
-                "agent_pos": spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32),
-            }
-        )
+        obs_spaces = {
+            "pixels": spaces.Dict(cams),
+            "agent_pos": spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32),
+        }
+        if config.depth_camera:
+            depth_space = spaces.Box(-np.inf, np.inf, shape=(n, n, 1), dtype=np.float32)
+            obs_spaces["depth"] = spaces.Dict({c: depth_space for c in config.depth_camera_names})
+        self.observation_space = spaces.Dict(obs_spaces)
         self._home_image: np.ndarray | None = None
+        self._home_depth: np.ndarray | None = None
         self._target_pose = np.zeros(3)
         self._distractor_poses: list[tuple[float, float, float, float]] = []
 
@@ -196,8 +219,22 @@ class PandaGraspEnv(gym.Env):
             return math.pi / 2
         return float(self.np_random.uniform(-math.pi / 2, math.pi / 2))
 
+    def _sample_target_size(self) -> np.ndarray:
+        """Half extents (object x, y, z) of this episode's target, metres (see the config's
+        ``object_height`` and ``size_jitter``); draws nothing for a fixed-size object."""
+        cfg = self.config
+        hx, hy, hz = cfg.object_half_size_m
+        if cfg.object_height == RANDOM_HEIGHT:
+            hz = float(self.np_random.uniform(*OBJECT_HEIGHT_RANGE_M)) / 2
+        if cfg.size_jitter > 0:
+            lo, hi = 1.0 - cfg.size_jitter, 1.0 + cfg.size_jitter
+            # A cube keeps a square footprint: its quarter-turn grasp symmetry depends on it.
+            kx, ky = (float(self.np_random.uniform(lo, hi)),) * 2 if cfg.object == "cube" else self.np_random.uniform(lo, hi, 2)
+            hx, hy = hx * kx, hy * ky
+        return np.array([hx, hy, hz], dtype=np.float64)
+
     def _sample_target(self) -> np.ndarray:
-        hx, hy, _ = self.config.object_half_size_m
+        hx, hy, _ = self._target_half_size_m
         yaw = self._sample_target_yaw()
         ex, ey = self._footprint_half_extent(hx, hy, yaw)
         ws = self.workspace
@@ -214,7 +251,7 @@ class PandaGraspEnv(gym.Env):
 
     def _sample_distractors(self) -> list[tuple[float, float, float, float]]:
         """(x, y, yaw, bounding radius) per distractor; sizes and colours are written to the model."""
-        hx, hy, _ = self.config.object_half_size_m
+        hx, hy, _ = self._target_half_size_m
         placed = [(self._target_pose[0], self._target_pose[1], math.hypot(hx, hy))]
         ws = self.workspace
         poses = []
@@ -251,6 +288,10 @@ class PandaGraspEnv(gym.Env):
         self._log_episode()
         super().reset(seed=seed)
         self._reset_seed = seed
+        size = self._sample_target_size()
+        if not np.array_equal(size, self._target_half_size_m):
+            set_box_size(self.model, self._target_geom, size, mass_kg=TARGET_MASS_KG, data=self.data)
+            self._target_half_size_m = size
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._arm_qpos_idx] = PARK_QPOS
         self.data.qpos[self._finger_qpos_idx] = FINGER_MAX_OPENING_M
@@ -266,7 +307,7 @@ class PandaGraspEnv(gym.Env):
             self._target_pose = np.array([x, y, yaw])
         else:
             self._target_pose = self._sample_target()
-        hz = self.config.object_half_size_m[2]
+        hz = self._target_half_size_m[2]
         a = self._target_qpos_adr
         self.data.qpos[a : a + 3] = [self._target_pose[0], self._target_pose[1], TABLE_TOP_Z_M + hz]
         self.data.qpos[a + 3 : a + 7] = [math.cos(self._target_pose[2] / 2), 0, 0, math.sin(self._target_pose[2] / 2)]
@@ -293,11 +334,14 @@ class PandaGraspEnv(gym.Env):
         self._closed_cmd_xy: list[float] | None = None
         self._yaw_error_deg = NOT_CLOSED
         self._cmd_yaw_error_deg = NOT_CLOSED
+        self._height_error_mm = self._cmd_height_error_mm = NOT_CLOSED
+        self._closed_tcp_z: float | None = None
         self._is_aimed = False
         self._steps = 0
         self._ik_error_m = 0.0
         self._home_image = self._render_camera("top")
-        return self._observation(self._home_image), self._info()
+        self._home_depth = self._render_height() if self.config.depth_camera else None
+        return self._observation(self._home_image, self._home_depth), self._info()
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -343,7 +387,9 @@ class PandaGraspEnv(gym.Env):
         self._ever_success = self._ever_success or self._is_success
         self._steps += 1
         terminated = bool(self._is_success and self.config.terminate_on_success)
-        obs = self._observation(self._render_camera("top") if self.config.live_camera else None)
+        live = self.config.live_camera
+        depth = self._render_height() if live and self.config.depth_camera else None
+        obs = self._observation(self._render_camera("top") if live else None, depth)
         return obs, float(self._is_success), terminated, False, self._info()
 
     def render(self):
@@ -360,10 +406,15 @@ class PandaGraspEnv(gym.Env):
             "pid": os.getpid(),
             "seed": self._reset_seed,
             "target_pose": [round(float(v), 5) for v in self._target_pose],
+            "target_half_size_m": [round(float(v), 5) for v in self._target_half_size_m],
+            "grasp_height_m": round(self.grasp_height_now(), 5),
             "tcp_xy_at_close": self._closed_at_xy,
             "cmd_xy_at_close": self._closed_cmd_xy,
             "yaw_error_deg": _rounded_or_none(self._yaw_error_deg),
             "cmd_yaw_error_deg": _rounded_or_none(self._cmd_yaw_error_deg),
+            "tcp_z_at_close": self._closed_tcp_z,
+            "height_error_mm": _rounded_or_none(self._height_error_mm, 2),
+            "cmd_height_error_mm": _rounded_or_none(self._cmd_height_error_mm, 2),
             "is_reached": bool(self._is_reached),
             "is_aimed": bool(self._is_aimed),
             "is_success": bool(self._ever_success),
@@ -388,13 +439,33 @@ class PandaGraspEnv(gym.Env):
         self._renderer.update_scene(self.data, camera)
         return self._renderer.render().copy()
 
-    def _observation(self, top: np.ndarray | None) -> dict:
+    def _render_height(self) -> np.ndarray:
+        """The top camera's depth as heights above the table top, float32 (H, W, 1), metres.
+
+        The camera is orthographic and looks straight down from ``TOP_CAMERA_HEIGHT_M``, so a
+        pixel's depth is its distance along -z and the height is the camera's z minus it.
+        """
+        self._renderer.enable_depth_rendering()
+        try:
+            self._renderer.update_scene(self.data, "top")
+            depth = self._renderer.render()
+        finally:
+            self._renderer.disable_depth_rendering()
+        return (TOP_CAMERA_HEIGHT_M - TABLE_TOP_Z_M - depth).astype(np.float32)[..., None]
+
+    def _observation(self, top: np.ndarray | None, top_depth: np.ndarray | None = None) -> dict:
         pixels = {TOP_CAMERA: top} if self.config.live_camera else {}
         if self.config.home_camera:
             pixels[HOME_CAMERA] = self._home_image.copy()  # a fresh array per observation (users keep them)
         if self.config.wrist_camera:
             pixels[WRIST_CAMERA] = self._render_camera("wrist")
-        return {"pixels": pixels, "agent_pos": self.tcp_state()}
+        obs = {"pixels": pixels, "agent_pos": self.tcp_state()}
+        if self.config.depth_camera:
+            depth = {TOP_DEPTH_CAMERA: top_depth} if self.config.live_camera else {}
+            if self.config.home_camera:
+                depth[HOME_DEPTH_CAMERA] = self._home_depth.copy()
+            obs["depth"] = depth
+        return obs
 
     def tcp_state(self) -> np.ndarray:
         """[x, y, z, yaw, gripper] of the TCP (base frame, m, rad, 0 open..1 closed), float32."""
@@ -410,12 +481,24 @@ class PandaGraspEnv(gym.Env):
 
         The region a TCP must be inside for the thesis' "reached" metric: the top face inset by
         5 mm (along the long axis of a rectangle also by the finger half-width, 1 cm), so that
-        both fingers land on the object.
+        both fingers land on the object. Of this episode's target (:attr:`target_half_size_m`).
         """
-        hx, hy, _ = self.config.object_half_size_m
+        hx, hy, _ = self._target_half_size_m
         if self.config.object == "rect":
             return hx - 0.01, hy - 0.005
         return hx - 0.005, hy - 0.005
+
+    @property
+    def target_half_size_m(self) -> np.ndarray:
+        """Half extents (object x, y, z) of this episode's target, metres (drawn at reset)."""
+        return self._target_half_size_m.copy()
+
+    def grasp_height_now(self) -> float:
+        """The TCP height at which to grasp this episode's target, base-frame z above the table top,
+        metres: its mid height, never below the table clearance
+        (:func:`~lerobot_eam.envs.configuration.grasp_height_for`). The expert grasps there; for a
+        fixed-size object it equals the config's ``grasp_height_m``."""
+        return grasp_height_for(self._target_half_size_m[2])
 
     @property
     def target_pose(self) -> np.ndarray:
@@ -439,7 +522,7 @@ class PandaGraspEnv(gym.Env):
     def _tcp_in_grasp_region(self) -> bool:
         x, y, z, yaw = self.target_pose_now()
         tcp = self.data.site_xpos[self._tcp_site]
-        top_z = z + self.config.object_half_size_m[2]
+        top_z = z + self._target_half_size_m[2]
         return self._in_grasp_region(tcp[0], tcp[1], x, y, yaw) and bool(tcp[2] <= top_z)
 
     def _judge_close(self, target_pos: np.ndarray, target_yaw: float) -> None:
@@ -456,6 +539,11 @@ class PandaGraspEnv(gym.Env):
         self._cmd_yaw_error_deg = yaw_error_deg(target_yaw, float(self._target_pose[2]), period)
         in_region = self._in_grasp_region(target_pos[0], target_pos[1], *self._target_pose)
         self._is_aimed = in_region and self._cmd_yaw_error_deg <= tol
+        ideal_z = self.grasp_height_now()
+        tcp_z = float(self.data.site_xpos[self._tcp_site][2])
+        self._closed_tcp_z = round(tcp_z, 5)
+        self._height_error_mm = abs(tcp_z - ideal_z) * 1000.0
+        self._cmd_height_error_mm = abs(float(target_pos[2]) - ideal_z) * 1000.0
 
     def _info(self) -> dict:
         return {
@@ -464,6 +552,8 @@ class PandaGraspEnv(gym.Env):
             "is_aimed": bool(self._is_aimed),
             "yaw_error_deg": float(self._yaw_error_deg),
             "cmd_yaw_error_deg": float(self._cmd_yaw_error_deg),
+            "height_error_mm": float(self._height_error_mm),
+            "cmd_height_error_mm": float(self._cmd_height_error_mm),
             "target_pose": self._target_pose.astype(np.float32),
             "ik_error_m": float(self._ik_error_m),
         }

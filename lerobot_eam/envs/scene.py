@@ -20,11 +20,12 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lerobot_eam.envs.configuration import GRIPPER_OPENING_M
 from lerobot_eam.workspace import Workspace
 
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
-FINGER_MAX_OPENING_M = 0.04  # per finger; ctrl range of the finger actuators
+FINGER_MAX_OPENING_M = GRIPPER_OPENING_M / 2  # per finger; ctrl range of the finger actuators (0.04 m)
 
 # TCP between the finger pads: 0.0429 m beyond site `end_effector` along its +z (measured in
 # gymnasium-robotics' Panda model); `end_effector` sits at z = 0.210 in panda0_link7.
@@ -37,6 +38,7 @@ TABLE_TOP_Z_M = 0.0
 TOP_CAMERA_HEIGHT_M = 1.5
 
 TARGET_RGBA = (0.85, 0.12, 0.1, 1.0)
+TARGET_MASS_KG = 0.1
 # Distractor colours: none of them is the target's red, so the task stays well defined.
 DISTRACTOR_PALETTE = (
     (0.1, 0.35, 0.85, 1.0),
@@ -114,7 +116,7 @@ def _scene_xml(spec: SceneSpec) -> str:
             f'<body name="target" pos="{ws.center_m[0]} {ws.center_m[1]} {TABLE_TOP_Z_M + hz}">'
             f'<freejoint name="target_joint"/>'
             f'<geom name="target_geom" type="box" size="{hx} {hy} {hz}" rgba="{" ".join(map(str, TARGET_RGBA))}" '
-            f'mass="0.1" friction="1.0 0.005 0.0001" condim="4"/></body>'
+            f'mass="{TARGET_MASS_KG}" friction="1.0 0.005 0.0001" condim="4"/></body>'
         )
         for i in range(spec.num_distractors):
             # Alternate boxes and cylinders; their sizes and colours are set at every reset.
@@ -159,6 +161,30 @@ def _scene_xml(spec: SceneSpec) -> str:
   <include file="franka_assets/actuator.xml"/>
 </mujoco>
 """
+
+
+def set_box_size(
+    model: mujoco.MjModel, geom: int, half_size_m, mass_kg: float | None = None, data: mujoco.MjData | None = None
+) -> None:
+    """Resize box geom ``geom`` of a compiled model to ``half_size_m`` (x, y, z), metres, consistently.
+
+    MuJoCo reads a box's collision shape from ``geom_size``, but the broad phase uses
+    ``geom_rbound`` / ``geom_aabb`` and the dynamics the body's inertia, all fixed at compile time:
+    they are updated here. With ``mass_kg`` the geom is taken to be its body's only geom, centred
+    on it: the body keeps that mass, its inertia becomes the box's, and ``mj_setConst`` recomputes
+    the quantities derived from it. ``mj_setConst`` overwrites ``data`` (a scratch ``MjData`` if
+    None): reset it afterwards.
+    """
+    half = np.asarray(half_size_m, dtype=np.float64)
+    model.geom_size[geom] = half
+    model.geom_rbound[geom] = float(np.linalg.norm(half))
+    model.geom_aabb[geom, 3:] = half
+    if mass_kg is not None:
+        body = model.geom_bodyid[geom]
+        sq = half**2
+        model.body_mass[body] = mass_kg
+        model.body_inertia[body] = mass_kg / 3.0 * np.array([sq[1] + sq[2], sq[0] + sq[2], sq[0] + sq[1]])
+        mujoco.mj_setConst(model, mujoco.MjData(model) if data is None else data)
 
 
 def build_model(spec: SceneSpec) -> mujoco.MjModel:
