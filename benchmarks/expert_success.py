@@ -27,6 +27,10 @@ CONFIGS = {
     "rect, random yaw, 3 distractors": dict(object="rect", rotation="random", distractors=3),
     "rect, vertical, no distractors": dict(object="rect", rotation="none", distractors=0),
     "rect, lower 20%, random yaw": dict(object="rect", rotation="random", region="lower20"),
+    "cube, random height and size (jitter 0.4), random yaw": dict(
+        object="cube", rotation="random", object_height="random", size_jitter=0.4),
+    "rect, random height and size (jitter 0.4), random yaw": dict(
+        object="rect", rotation="random", object_height="random", size_jitter=0.4),
 }
 
 

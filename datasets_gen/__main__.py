@@ -22,12 +22,16 @@ GENERATION_FLAGS = ("repo_id", "num_locations", "grasps_per_location", "seed", "
 # The env fields a dataset is generated with; the other PandaGraspConfig fields keep their defaults.
 ENV_FLAGS = {
     "object": cli("target shape", choices=OBJECTS),
+    "object_height": cli("target height in metres (0.02-0.10) or 'random' (uniform 2-10 cm per episode); "
+                         "default: the object's own 4 cm"),
+    "size_jitter": cli("footprint jitter: cube side / rectangle length and width scaled by U[1-j, 1+j], j in [0, 0.4]"),
     "rotation": cli("target yaw at reset", choices=ROTATIONS),
     "region": cli("full | lower20 | left | right | box:x_min,x_max,y_min,y_max"),
     "distractors": cli("other shapes in the scene, 0-8"),
     "image_size": cli("side of the top image, px"),
     "fps": cli("control rate, Hz"),
     "wrist_camera": cli("also record an eye-in-hand image"),
+    "depth_camera": cli("also record the top camera's depth as heights above the table top, metres"),
 }
 
 

@@ -130,6 +130,13 @@ def dataset_features(env_cfg: PandaGraspConfig, video: bool) -> dict:
     n = env_cfg.image_size
     img = {"dtype": "video" if video else "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]}
     feats = {image_key(c): dict(img) for c in env_cfg.camera_names}
+    # Depth follows LeRobot's convention (``lerobot.utils.feature_utils.hw_to_dataset_features``): a
+    # one-channel camera feature flagged ``is_depth_map``; float32 frames record ``depth_unit`` "m"
+    # (LeRobot returns them in ``depth_output_unit``, millimetres by default). Always raw TIFF frames,
+    # also with --video: LeRobot's depth video codes depth in [0.01, 10] m, and the table's height is 0.
+    depth = {"dtype": "image", "shape": (n, n, 1), "names": ["height", "width", "channels"],
+             "info": {"is_depth_map": True}}
+    feats.update({image_key(c): dict(depth, info=dict(depth["info"])) for c in env_cfg.depth_camera_names})
     feats["observation.state"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     feats["action"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.
@@ -418,7 +425,7 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
         frames: list[dict] = []
 
         def keep(obs, action, info, _frames=frames, _expert=expert):
-            frame = {image_key(k): v for k, v in obs["pixels"].items()}
+            frame = {image_key(k): v for k, v in {**obs["pixels"], **obs.get("depth", {})}.items()}
             frame["observation.state"] = obs["agent_pos"].astype(np.float32)
             frame["action"] = action.astype(np.float32)
             frame[GRASP_TARGET_KEY] = _expert.grasp.astype(np.float32)
@@ -435,6 +442,9 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
                 "env_seed": location_seed,
                 "target_pose": [round(float(v), 6) for v in env.target_pose],
                 "grasp_target": [round(float(v), 6) for v in grasp],
+                # Only where sizes vary: the records of fixed-size datasets stay as they were.
+                **({"target_half_size_m": [round(float(v), 6) for v in env.target_half_size_m]}
+                   if cfg.env.varies_object_size else {}),
             }
         record["failed_attempts"] += 1
     raise GenerationError(

@@ -445,13 +445,17 @@ class PandaGraspEnv(gym.Env):
         The camera is orthographic and looks straight down from ``TOP_CAMERA_HEIGHT_M``, so a
         pixel's depth is its distance along -z and the height is the camera's z minus it.
         """
-        self._renderer.enable_depth_rendering()
+        depth = self._render_top_in_mode("depth")
+        return (TOP_CAMERA_HEIGHT_M - TABLE_TOP_Z_M - depth).astype(np.float32)[..., None]
+
+    def _render_top_in_mode(self, mode: str) -> np.ndarray:
+        """One top-camera render in the renderer's ``"depth"`` or ``"segmentation"`` mode."""
+        getattr(self._renderer, f"enable_{mode}_rendering")()
         try:
             self._renderer.update_scene(self.data, "top")
-            depth = self._renderer.render()
+            return self._renderer.render()
         finally:
-            self._renderer.disable_depth_rendering()
-        return (TOP_CAMERA_HEIGHT_M - TABLE_TOP_Z_M - depth).astype(np.float32)[..., None]
+            getattr(self._renderer, f"disable_{mode}_rendering")()
 
     def _observation(self, top: np.ndarray | None, top_depth: np.ndarray | None = None) -> dict:
         pixels = {TOP_CAMERA: top} if self.config.live_camera else {}
@@ -560,11 +564,6 @@ class PandaGraspEnv(gym.Env):
 
     def robot_pixels_in_view(self) -> int:
         """Number of top-camera pixels showing any robot geom (segmentation render)."""
-        self._renderer.enable_segmentation_rendering()
-        try:
-            self._renderer.update_scene(self.data, "top")
-            seg = self._renderer.render()
-        finally:
-            self._renderer.disable_segmentation_rendering()
+        seg = self._render_top_in_mode("segmentation")
         geom_ids = seg[..., 0][seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM]
         return int(np.isin(geom_ids, self._robot_geoms).sum())
