@@ -190,6 +190,9 @@ def evaluated_episodes(eval_dir: Path, seed: int, n_episodes: int) -> list[dict]
 
 # Per-episode yaw errors of the env's episode log, degrees: TCP vs object, command vs object at reset.
 YAW_ERROR_KEYS = ("yaw_error_deg", "cmd_yaw_error_deg")
+# Per-episode height errors, millimetres: |TCP z - the object's grasp height| and the same for the
+# commanded z, at the close. Not required of a cached evaluation (logs from before them stay valid).
+HEIGHT_ERROR_KEYS = ("height_error_mm", "cmd_height_error_mm")
 
 
 def _median_or_none(values: list | None) -> float | None:
@@ -204,14 +207,16 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
     Yaw errors (degrees): ``yaw_error_deg`` / ``cmd_yaw_error_deg`` list one value per episode
     (None where the gripper never closed) and ``median_yaw_error_deg`` /
     ``median_cmd_yaw_error_deg`` their medians over the episodes that closed; all None for logs
-    from before the yaw errors were logged.
+    from before the yaw errors were logged. The same for the height errors (millimetres,
+    :data:`HEIGHT_ERROR_KEYS`): ``height_error_mm`` ... ``median_cmd_height_error_mm``.
     """
     n = len(episodes)
     info = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     reached = sum(bool(r["is_reached"]) for r in episodes)
     lifted = sum(bool(r["is_success"]) for r in episodes)
     aimed = sum(bool(r["is_aimed"]) for r in episodes) if all("is_aimed" in r for r in episodes) else None
-    yaw = {k: [r[k] for r in episodes] if all(k in r for r in episodes) else None for k in YAW_ERROR_KEYS}
+    yaw = {k: [r[k] for r in episodes] if all(k in r for r in episodes) else None
+           for k in (*YAW_ERROR_KEYS, *HEIGHT_ERROR_KEYS)}
     return {
         "seeds": [episodes[0]["seed"], episodes[-1]["seed"]],
         "n": n,
@@ -263,6 +268,7 @@ def compose_overlays(eval_dir: Path, episodes: list[dict], workspace: Workspace,
 
 __all__ = [
     "EVAL_SEED",
+    "HEIGHT_ERROR_KEYS",
     "YAW_ERROR_KEYS",
     "REPO_ROOT",
     "cli_value",

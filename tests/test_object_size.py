@@ -194,3 +194,21 @@ def test_labels_and_depth_features_of_a_random_height_dataset(tmp_path):
         assert float(closing["action"][4]) == 1.0
         depth = first[HOME_DEPTH_KEY]
         assert depth.shape == (1, 64, 64) and float(depth.max()) == pytest.approx(2 * hz, abs=0.002)
+
+
+def test_eval_metrics_report_the_height_errors_and_accept_logs_without_them(tmp_path):
+    from lerobot_eam.lerobot_cli import eval_metrics
+
+    (tmp_path / "eval_info.json").write_text(json.dumps({"overall": {"pc_success": 100.0, "eval_s": 1.0}}))
+    flags = {"is_reached": True, "is_success": True, "is_aimed": True}
+    episodes = [
+        {"seed": 1000, **flags, "height_error_mm": 1.0, "cmd_height_error_mm": 0.5},
+        {"seed": 1001, **flags, "height_error_mm": 9.0, "cmd_height_error_mm": 7.0},
+        {"seed": 1002, **flags, "height_error_mm": 3.0, "cmd_height_error_mm": 2.0},
+        {"seed": 1003, **flags, "height_error_mm": None, "cmd_height_error_mm": None},  # never closed
+    ]
+    m = eval_metrics(tmp_path, episodes)
+    assert m["height_error_mm"] == [1.0, 9.0, 3.0, None]
+    assert (m["median_height_error_mm"], m["median_cmd_height_error_mm"]) == (3.0, 2.0)
+    old = eval_metrics(tmp_path, [{k: v for k, v in e.items() if "height" not in k} for e in episodes])
+    assert old["height_error_mm"] is None and old["median_height_error_mm"] is None
