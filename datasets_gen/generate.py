@@ -91,6 +91,7 @@ class GenerationConfig:
         d = asdict(self)
         for k in ("root", "checkpoint_every", "num_locations"):
             d.pop(k)
+        d["env"] = self.env.identity_dict()
         return d
 
 

@@ -212,3 +212,15 @@ def test_eval_metrics_report_the_height_errors_and_accept_logs_without_them(tmp_
     assert (m["median_height_error_mm"], m["median_cmd_height_error_mm"]) == (3.0, 2.0)
     old = eval_metrics(tmp_path, [{k: v for k, v in e.items() if "height" not in k} for e in episodes])
     assert old["height_error_mm"] is None and old["median_height_error_mm"] is None
+
+
+def test_default_size_and_depth_fields_stay_out_of_a_dataset_identity():
+    from datasets_gen.generate import GenerationConfig
+
+    # Datasets recorded before these fields existed keep their identity (--resume, experiment caches).
+    default = GenerationConfig(repo_id="t/a", root="unused", env=PandaGraspConfig(object="rect")).identity()["env"]
+    assert not {"object_height", "size_jitter", "depth_camera"} & set(default)
+    varied = PandaGraspConfig(object="rect", object_height="random", size_jitter=0.1, depth_camera=True)
+    recorded = GenerationConfig(repo_id="t/a", root="unused", env=varied).identity()["env"]
+    assert PandaGraspConfig.from_dict(recorded) == varied
+    assert PandaGraspConfig.from_dict(default) == PandaGraspConfig(object="rect")

@@ -108,6 +108,12 @@ class GraspSchedule:
         return self.approach_steps + self.descend_steps + self.close_steps + self.lift_steps + self.hold_steps
 
 
+# Fields added after datasets were recorded without them, whose defaults behave as before: at their
+# defaults a generation identity leaves them out, so those datasets keep their identity (they
+# still ``--resume``) and the experiment caches keyed by it keep their names.
+OMITTED_AT_DEFAULT = ("object_height", "size_jitter", "depth_camera")
+
+
 @dataclass
 class PandaGraspConfig(WorkspaceConfig):
     """Parameters of ``lerobot_eam/PandaGrasp-v0``.
@@ -350,6 +356,12 @@ class PandaGraspConfig(WorkspaceConfig):
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(PandaGraspConfig)}
+
+    def identity_dict(self) -> dict:
+        """:meth:`to_dict` without the fields of :data:`OMITTED_AT_DEFAULT` that hold their default:
+        what a dataset's generation identity (and the experiment caches keyed by it) records."""
+        default = PandaGraspConfig()
+        return {k: v for k, v in self.to_dict().items() if k not in OMITTED_AT_DEFAULT or v != getattr(default, k)}
 
     @classmethod
     def from_dict(cls, values: dict) -> PandaGraspConfig:
