@@ -117,18 +117,21 @@ def test_g_cnn_encoder_fields_permute_exactly_under_90_degree_rotations(encoder)
             torch.testing.assert_close(moved, group.transform_regular(fields, g), rtol=0, atol=1e-5)
 
 
-def test_select_action_is_the_absolute_tcp_target_moved_by_velocity_over_fps():
+def test_select_action_integrates_velocity_over_fps_from_the_reset_tcp_onto_its_last_target():
     policy = make_policy(fps=10)
     velocity = [0.2, -0.1, -0.25, 0.0, 0.0, 0.5]
     constant_head(policy, velocity, stop_logit=-20.0)
     obs = observation(b=2, state=torch.tensor([[0.45, 0.05, 0.2, 0.1, 0.0], [0.6, -0.1, 0.3, -0.2, 0.0]]))
-    action = policy.select_action(obs)
+    step = torch.cat([torch.tensor(velocity[:3]) / 10, torch.tensor([0.05, 0.0])])
+    first = policy.select_action(obs)
     s = obs["observation.state"]
-    expected = torch.cat([s[:, :3] + torch.tensor(velocity[:3]) / 10, s[:, 3:4] + 0.05, torch.zeros(2, 1)], dim=1)
-    torch.testing.assert_close(action, expected, rtol=0, atol=1e-6)
+    torch.testing.assert_close(first, torch.cat([s[:, :4], torch.zeros(2, 1)], dim=1) + step, rtol=0, atol=1e-6)
+    # The measured TCP lags the target; the next target still moves on from the last one.
+    lagging = observation(b=2, state=s + 0.5 * torch.cat([step[:4], torch.zeros(1)]))
+    torch.testing.assert_close(policy.select_action(lagging), first + step, rtol=0, atol=1e-6)
 
 
-def test_a_fired_stop_closes_the_gripper_at_that_tcp_then_lifts():
+def test_a_fired_stop_closes_the_gripper_at_the_commanded_tcp_then_lifts():
     policy = make_policy()
     constant_head(policy, [0.3, 0.0, 0.0, 0.0, 0.0, 0.0], stop_logit=20.0)
     sched = policy.schedule

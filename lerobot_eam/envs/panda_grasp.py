@@ -651,7 +651,7 @@ class PandaGraspEnv(gym.Env):
         (``whole``) or at least one of them (near the grasp the object passes under the hand and
         out of the camera's side of the image)."""
         x, y, z, yaw = self.target_pose_now()
-        hx, hy, hz = self.config.object_half_size_m
+        hx, hy, hz = self.target_half_size_m
         c, s = math.cos(yaw), math.sin(yaw)
         hand = self._wrist_hand_mask()
         n = self.config.image_size

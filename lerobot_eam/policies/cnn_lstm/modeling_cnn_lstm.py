@@ -128,9 +128,11 @@ class CNNLSTMPolicy(PreTrainedPolicy):
 
     Acting (``select_action``): one LSTM step per call on the current wrist image; the state
     carries over between calls and ``reset()`` clears it. The action is the env's absolute TCP
-    target: the TCP of ``observation.state`` plus velocity / ``fps`` (x, y, z; the yaw plus wz /
-    fps), gripper open. The first step whose stop probability reaches ``stop_threshold`` fixes that
-    step's TCP (x, y, z, yaw) as the grasp, and from then on the policy plays the close and lift
+    target: the last commanded target plus velocity / ``fps`` (x, y, z; the yaw plus wz / fps; the
+    first step after ``reset()`` starts from the TCP of ``observation.state``), gripper open: the
+    measured TCP lags a moving target, so integrating onto it would fall short of the demonstrated
+    path. The first step whose stop probability reaches ``stop_threshold`` fixes the commanded TCP
+    (x, y, z, yaw) as the grasp, and from then on the policy plays the close and lift
     phases of the expert's :class:`~lerobot_eam.envs.configuration.GraspSchedule` there
     (:func:`~lerobot_eam.envs.schedule.schedule_action`): the env judges the thesis' metric at the
     close (``is_reached``) and physical success at the lift (``is_success``).
@@ -178,6 +180,10 @@ class CNNLSTMPolicy(PreTrainedPolicy):
         self._state: tuple[Tensor, Tensor] | None = None  # (h, c), each (B, lstm_hidden_size)
         self._grasp: Tensor | None = None  # (B, 4) [x, y, z, yaw] where the stop fired, base frame, m, rad
         self._steps_since_stop: Tensor | None = None  # (B,) long, -1 while the stop has not fired
+        # (B, 4) [x, y, z, yaw] commanded so far, base frame, m, rad: the velocities integrate onto the
+        # last target, not onto the measured TCP, which lags a moving target (servo lag) and would
+        # make every step fall short of the demonstrated path.
+        self._target: Tensor | None = None
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         images = self._images(batch)
@@ -216,12 +222,13 @@ class CNNLSTMPolicy(PreTrainedPolicy):
             self._state = (zeros, zeros.clone())
             self._grasp = state.new_zeros(n, 4)
             self._steps_since_stop = torch.full((n,), -1, dtype=torch.long, device=images.device)
+            self._target = state[:, :4].clone()
         self._state = self.lstm(self.fc(self.encoder(images)), self._state)
         out = self._split(self.head(self._state[0]))
         fires = (torch.sigmoid(out[STOP_KEY][:, 0]) >= self.config.stop_threshold) & (self._steps_since_stop < 0)
-        self._grasp[fires] = state[fires, :4]
+        self._grasp[fires] = self._target[fires]
         self._steps_since_stop[fires] = 0
-        return self._actions(state, out[VELOCITY_KEY])
+        return self._actions(out[VELOCITY_KEY])
 
     # -- internals ------------------------------------------------------------------------------
     def _images(self, batch: dict[str, Tensor]) -> Tensor:
@@ -283,14 +290,17 @@ class CNNLSTMPolicy(PreTrainedPolicy):
         labelled = ~torch.isnan(labels[VELOCITY_KEY]).any(-1)
         return {k: torch.nan_to_num(v) for k, v in labels.items()}, labelled & valid
 
-    def _actions(self, state: Tensor, velocity: Tensor) -> Tensor:
-        """(B, 5) absolute TCP targets: state + velocity / fps with the gripper open, or the stop's close / lift."""
+    def _actions(self, velocity: Tensor) -> Tensor:
+        """(B, 5) absolute TCP targets: the last target + velocity / fps with the gripper open, or the stop's close / lift."""
         dt = 1.0 / self.config.fps
+        target = self._target
         action = torch.cat([
-            state[:, :3] + velocity[:, :3] * dt,
-            state[:, 3:4] + velocity[:, 5:6] * dt,
-            torch.full_like(state[:, :1], GRIPPER_OPEN),
+            target[:, :3] + velocity[:, :3] * dt,
+            target[:, 3:4] + velocity[:, 5:6] * dt,
+            torch.full_like(target[:, :1], GRIPPER_OPEN),
         ], dim=1)
+        moving = self._steps_since_stop < 0
+        self._target[moving] = action[moving, :4]
         stopped = (self._steps_since_stop >= 0).nonzero().flatten().tolist()
         for i in stopped:
             step = self._close_step + int(self._steps_since_stop[i])
