@@ -11,9 +11,9 @@ minutes, so each round times every config once), with ratios to unet.
 before issue 11 (the base weight gathered by the whole Cayley table, whose backward accumulates
 duplicate indices in a thread-dependent order), to time the reproducible expansion against it.
 
-``--max-pool-rows`` adds "unet, max pool" and "C8 exported, max pool": the backbones with
-``antialias=False`` (the thesis' max-pool topology), so one run prints the cost of anti-aliasing
-next to the exported-C8 / unet latency ratio (issue 12's bar: <= 1.5).
+``--antialias-rows`` adds "unet, antialias" and "C8 exported, antialias" (``--policy.antialias=true``:
+blur pooling, SiLU, low-passes), so one run prints the exported anti-aliased C8's latency against
+the default (max-pool) unet's (issue 12's bar: <= 1.5) and the cost of anti-aliasing.
 """
 
 from __future__ import annotations
@@ -29,25 +29,22 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 import lerobot_eam  # noqa: F401
-from lerobot_eam.backbones import GroupConv, count_parameters, make_backbone
+from lerobot_eam.backbones import GroupConv, count_parameters
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
 
 IMG = "observation.images.top_home"
 
 
-def make_policy(backbone: str, antialias: bool = True) -> EAMPolicy:
+def make_policy(backbone: str, antialias: bool = False) -> EAMPolicy:
     cfg = EAMConfig(
         device="cpu",
         backbone=backbone,
+        antialias=antialias,
         input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)), "observation.state": PolicyFeature(FeatureType.STATE, (5,))},
         output_features={"action": PolicyFeature(FeatureType.ACTION, (5,))},
     )
-    policy = EAMPolicy(cfg)
-    if not antialias:  # EAMConfig keeps the backbone's default; swap in the max-pool topology
-        policy.backbone = make_backbone(backbone, in_channels=3, base_width=cfg.base_width, depth=cfg.depth,
-                                        kernel_size=cfg.kernel_size, padding_mode=cfg.padding_mode, antialias=False)
-    return policy
+    return EAMPolicy(cfg)
 
 
 def _duplicate_index_expansion(self: GroupConv) -> torch.Tensor:
@@ -95,7 +92,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--latency-calls", type=int, default=20, help="select_action calls per round and config")
     ap.add_argument("--old-c8-expansion", action="store_true", help="also time C8 with the pre-issue-11 expansion")
-    ap.add_argument("--max-pool-rows", action="store_true", help="also time unet and exported C8 with antialias=False")
+    ap.add_argument("--antialias-rows", action="store_true", help="also time unet and exported C8 with antialias=True")
     args = ap.parse_args()
     torch.manual_seed(0)
     # (row name, policy key, eval through export(), report the training step on this row)
@@ -110,9 +107,10 @@ def main() -> None:
     if args.old_c8_expansion:
         configs.insert(4, ("C8, old expansion", "C8 old", False, True))
         policies["C8 old"] = use_old_expansion(make_policy("C8"))
-    if args.max_pool_rows:
-        configs += [("unet, max pool", "unet mp", True, True), ("C8 exported, max pool", "C8 mp", True, False)]
-        policies["unet mp"], policies["C8 mp"] = make_policy("unet", antialias=False), make_policy("C8", antialias=False)
+    if args.antialias_rows:
+        configs += [("unet, antialias", "unet aa", True, True), ("C8, antialias", "C8 aa", False, True),
+                    ("C8 exported, antialias", "C8 aa", True, False)]
+        policies["unet aa"], policies["C8 aa"] = make_policy("unet", antialias=True), make_policy("C8", antialias=True)
     opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
     g = torch.Generator().manual_seed(0)
     batch = {IMG: torch.rand(16, 3, 64, 64, generator=g), "action": torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
@@ -148,8 +146,10 @@ def main() -> None:
         print(f"| {name} | {p.backbone.channels[0] if hasattr(p.backbone, 'channels') else ''} | {params:,} | {exp_params:,} | "
               f"{tr_cell} | {tr_ratio} | {lat * 1000:.1f} | {lat / med_lat['unet']:.2f} |")
     print(f"exported C8 / unet select_action latency: {med_lat['C8 exported'] / med_lat['unet']:.2f}")
-    if args.max_pool_rows:
-        print(f"max pool (antialias=False): exported C8 / unet {med_lat['C8 exported, max pool'] / med_lat['unet, max pool']:.2f}")
+    if args.antialias_rows:
+        print(f"exported anti-aliased C8 / unet (default, max pool) select_action latency: "
+              f"{med_lat['C8 exported, antialias'] / med_lat['unet']:.2f}; "
+              f"anti-aliased C8 / C8 train step: {med_train['C8 aa'] / med_train['C8']:.2f}")
     if args.old_c8_expansion:
         # Both are timed back to back in every round: the per-round ratio cancels the slow phases.
         paired = np.median(np.array(train_t["C8"]) / np.array(train_t["C8 old"]))

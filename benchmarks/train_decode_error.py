@@ -145,9 +145,9 @@ def main() -> None:
         err_mm = torch.linalg.vector_norm(d_mm, dim=-1)
         yaw = {}
         if args.predict_yaw:
-            period = np.radians(cfg.grasp_yaw_period_deg)
+            period = float(np.radians(cfg.grasp_yaw_period_deg))
             d_yaw = (grasp[:, 2] - acts[:, 3] + period / 2) % period - period / 2
-            yaw = {f"{prefix}yaw_error_deg_median": round(float(np.degrees(d_yaw.abs().median())), 1)}
+            yaw = {f"{prefix}yaw_error_deg_median": round(float(d_yaw.abs().median()) * 180 / np.pi, 1)}
         return {**yaw, f"{prefix}decode_error_mm_mean": round(float(err_mm.mean()), 1),
                 f"{prefix}decode_error_mm_median": round(float(err_mm.median()), 1),
                 f"{prefix}dx_mm_mean": round(float(d_mm[:, 0].mean()), 1),
