@@ -226,7 +226,8 @@ def time_policies(checkpoints: dict[str, Path], env: PandaGraspConfig, episodes:
     the same seed; per policy:
     ``first_call_ms`` (median over episodes of the first call after ``reset()``, which runs the
     network for both EAM and ACT), ``per_step_ms`` (mean over all steps: EAM decodes once per
-    episode, ACT re-plans every ``n_action_steps``), ``steps``, ``params``. Times are wall clock
+    episode, ACT re-plans every ``n_action_steps``, a cnn_lstm runs its network every step),
+    ``median_call_ms`` (median over all calls), ``steps``, ``params``. Times are wall clock
     of ``select_action`` under ``torch.inference_mode`` (pre/post-processing excluded), ms.
     """
     from lerobot.envs.utils import preprocess_observation
@@ -265,6 +266,7 @@ def time_policies(checkpoints: dict[str, Path], env: PandaGraspConfig, episodes:
         out[label] = {
             "first_call_ms": 1000 * float(np.median(first[label])),
             "per_step_ms": 1000 * float(np.mean(all_calls)),
+            "median_call_ms": 1000 * float(np.median(all_calls)),
             "steps": len(all_calls),
             "episodes": episodes,
             "params": int(sum(p.numel() for p in policy.parameters())),

@@ -15,24 +15,31 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
       "eval_batch_size"?: 2,                # lerobot-eval --eval.batch_size
       "evaluate"?: true,                    # false: no lerobot-eval (map analysis only)
       "datasets": [{"name", "label"?, "num_locations", "grasps_per_location"?: 1, "seed"?: 0,
+                    "expert"?: "grasp" | "velocity",
                     "env": {PandaGraspConfig fields: object, rotation, region, distractors, ...}}],
-      "models": [{"name", "label"?, "policy": "eam" | "act",
-                  "args"?: {--policy.<key>: value, e.g. "backbone": "C8"},
-                  "steps", "batch_size"?: 16, "seed"?: 1000, "num_workers"?: 0}],
+      "models": [{"name", "label"?, "policy": "eam" | "act" | "cnn_lstm",
+                  "args"?: {--policy.<key>: value, e.g. "backbone": "C8" or "encoder": "C8"},
+                  "steps" | "epochs", "batch_size"?: 16, "seed"?: 1000, "num_workers"?: 0}],
       "tests": [{"name", "label"?, "env"?: {PandaGraspConfig overrides applied on top of the
-                 training dataset's env, e.g. {"rotation": "90"}}}],
-      "thesis"?: [{"dataset", "model", "test", "value" (percent), "metric"?: "is_reached", "source"?}],
+                 training dataset's env, e.g. {"rotation": "90"}}, "datasets"?: [names] | null (all)}],
+      "thesis"?: [{"dataset", "model", "test", "value" (percent), "source"?,
+                   "metric"?: "is_reached" | "is_success" | "is_thesis_success" | "stopping_accuracy"}],
       "notes"?: ["shown under the table"],
       "equivariance"?: {"scenes"?: 8, "angles_deg"?: [90, 45], "disk_margin_px"?: 2.0},
       "map_grid"?: {"scenes"?: 4},
       "timing"?: {"episodes"?: 10},
+      "latency"?: {"episodes"?: 1},          # per-run select_action latency (median ms)
+      "loss_curve"?: false,                 # training loss per logged step: loss_curve.png and a table
       "quick"?: {"num_locations"?: 3, "replicates"?: 1, "steps"?: 10, "batch_size"?: 4,
                  "eval_episodes"?: 2, "scenes"?: 2, "timing_episodes"?: 2,
                  "datasets"?: [names] | null, "models"?: [names] | null, "tests"?: [names] | null}
     }
 
 Units: ``value`` and all reported rates are percent; ``steps`` are optimizer updates of
-``batch_size`` frames (``lerobot-train`` samples every frame of every episode).
+``batch_size`` frames (``lerobot-train`` samples every frame of every episode). A ``cnn_lstm``
+model is evaluated in the velocity demonstrations' env (:data:`~.specs.VELOCITY_EVAL_ENV`: random
+start pose, wrist camera, 150 steps) on top of each test's env; EAM and ACT on the test's env
+alone, on the same seeds (the same object placements).
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ from lerobot_eam.experiments.specs import (
     ConfigError,
     DatasetSpec,
     EquivarianceSpec,
+    LatencySpec,
     MapGridSpec,
     ModelSpec,
     QuickSpec,
@@ -77,6 +85,8 @@ class ExperimentConfig:
     equivariance: EquivarianceSpec | None = None
     map_grid: MapGridSpec | None = None
     timing: TimingSpec | None = None
+    latency: LatencySpec | None = None
+    loss_curve: bool = False
     quick: QuickSpec = field(default_factory=QuickSpec)
     quick_mode: bool = field(default=False, metadata={"internal": True})
 
@@ -103,6 +113,12 @@ class ExperimentConfig:
             for d in self.datasets for t in self.tests
         }
         names = {"dataset": self.dataset_names, "model": self.model_names, "test": self.test_names}
+        for t in self.tests:
+            if t.datasets is not None and set(t.datasets) - self.dataset_names:
+                raise ConfigError(f"test {t.name!r}: datasets {t.datasets} must be a subset of {sorted(self.dataset_names)}")
+        untested = sorted(d for d in self.dataset_names if not self.tests_for(d)) if self.evaluate else []
+        if untested:
+            raise ConfigError(f"datasets {untested} have no test (every test's 'datasets' leaves them out)")
         for i, ref in enumerate(self.thesis):
             for kind, known in names.items():
                 if getattr(ref, kind) not in known:
@@ -112,6 +128,8 @@ class ExperimentConfig:
             known = names[kind[:-1]]
             if subset is not None and (not subset or set(subset) - known):
                 raise ConfigError(f"quick.{kind}: {subset} must be a non-empty subset of {sorted(known)}")
+        if self.timing and any(m.policy == "cnn_lstm" for m in self.models):
+            raise ConfigError("timing runs every checkpoint in one env, a cnn_lstm needs its own: use latency (per run)")
         if (self.equivariance or self.map_grid) and not any(m.policy == "eam" for m in self.models):
             raise ConfigError("equivariance / map_grid analyse EAM maps: add an 'eam' model")
 
@@ -141,6 +159,10 @@ class ExperimentConfig:
     def test(self, name: str) -> TestSpec:
         return next(t for t in self.tests if t.name == name)
 
+    def tests_for(self, dataset: str) -> list[TestSpec]:
+        """The tests that evaluate the models trained on ``dataset`` (:meth:`TestSpec.applies_to`)."""
+        return [t for t in self.tests if t.applies_to(dataset)]
+
     def test_env(self, dataset: str, test: str) -> PandaGraspConfig:
         """The env of test ``test`` on dataset ``dataset``: the dataset's env with the test's overrides."""
         return self._test_envs[(dataset, test)]
@@ -159,8 +181,11 @@ class ExperimentConfig:
             dataclasses.replace(d, num_locations=min(d.num_locations, q.num_locations), grasps_per_location=1)
             for d in keep(self.datasets, q.datasets)
         ]
-        models = [dataclasses.replace(m, steps=min(m.steps, q.steps), batch_size=min(m.batch_size, q.batch_size)) for m in keep(self.models, q.models)]
-        tests = keep(self.tests, q.tests)
+        models = [dataclasses.replace(m, steps=min(m.steps or q.steps, q.steps), epochs=None,
+                                      batch_size=min(m.batch_size, q.batch_size)) for m in keep(self.models, q.models)]
+        kept = {d.name for d in datasets}
+        tests = [dataclasses.replace(t, datasets=t.datasets and [n for n in t.datasets if n in kept])
+                 for t in keep(self.tests, q.tests) if t.datasets is None or kept & set(t.datasets)]
         names = ({d.name for d in datasets}, {m.name for m in models}, {t.name for t in tests})
         thesis = [r for r in self.thesis if r.dataset in names[0] and r.model in names[1] and r.test in names[2]]
         return dataclasses.replace(

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from datasets_gen.generate import GenerationConfig, read_generation_record
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.specs import EVAL_SEED_STRIDE, DatasetSpec, ModelSpec
+from lerobot_eam.experiments.specs import EVAL_SEED_STRIDE, VELOCITY_EVAL_ENV, DatasetSpec, ModelSpec
 from lerobot_eam.experiments.store import digest, read_json
 from lerobot_eam.lerobot_cli import EVAL_SEED, env_fields, train_command
 
@@ -92,12 +92,13 @@ def generation_config(spec: DatasetSpec, replicate: int, paths: ExperimentPaths)
     """The :class:`GenerationConfig` of replicate ``replicate`` of ``spec``, rooted in the shared cache."""
     seed = spec.seed + replicate
     probe = GenerationConfig(repo_id="eam_exp/probe", root="", num_locations=spec.num_locations,
-                             grasps_per_location=spec.grasps_per_location, seed=seed, env=spec.env)
-    identity = probe.identity()
+                             grasps_per_location=spec.grasps_per_location, seed=seed, env=spec.env, expert=spec.expert)
+    identity = probe.identity()  # holds the expert only when it is not the default one
     identity.pop("repo_id")
     identity["num_locations"] = spec.num_locations
     per_location = f"x{spec.grasps_per_location}" if spec.grasps_per_location > 1 else ""
-    name = f"{spec.env.object}_n{spec.num_locations}{per_location}_s{seed}_{digest(identity)}"
+    expert = "" if spec.expert == "grasp" else f"{spec.expert}-"
+    name = f"{expert}{spec.env.object}_n{spec.num_locations}{per_location}_s{seed}_{digest(identity)}"
     return dataclasses.replace(probe, repo_id=f"eam_exp/{name}", root=str(paths.shared / "datasets" / name))
 
 
@@ -127,32 +128,60 @@ class TrainPlan:
         return (self.checkpoint / "model.safetensors").exists()
 
 
+def train_steps(model: ModelSpec, gen: GenerationConfig) -> int | None:
+    """``model``'s optimizer updates on ``gen``'s dataset: its ``steps``, or its ``epochs`` over the
+    dataset's ``total_frames`` (None while the dataset does not exist yet)."""
+    if model.steps is not None:
+        return model.steps
+    info = read_json(Path(gen.root) / "meta" / "info.json") if dataset_complete(gen) else None
+    if info is None:
+        return None
+    from lerobot_eam.policies.cnn_lstm import steps_for_epochs
+
+    return steps_for_epochs(int(info["total_frames"]), model.batch_size, model.epochs)
+
+
 def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: ExperimentPaths) -> TrainPlan:
-    """The ``lerobot-train`` command of ``model`` on ``gen``'s dataset (same code path as the CLI)."""
+    """The ``lerobot-train`` command of ``model`` on ``gen``'s dataset (same code path as the CLI).
+
+    The name (cache key) holds ``steps``, or ``epochs`` for an epoch budget (the dataset's name
+    fixes its frame count); the command of an epoch budget is empty until the dataset exists.
+    """
     seed = model.seed + replicate
     ds_name = Path(gen.root).name
-    spec = {"dataset": ds_name, "policy": model.policy, "args": model.args, "steps": model.steps,
+    budget = {"steps": model.steps} if model.steps is not None else {"epochs": model.epochs}
+    spec = {"dataset": ds_name, "policy": model.policy, "args": model.args, **budget,
             "batch_size": model.batch_size, "seed": seed, "num_workers": model.num_workers}
-    tag = model.policy + (f"-{model.args['backbone']}" if "backbone" in model.args else "")
+    arch = model.args.get("backbone", model.args.get("encoder"))
+    tag = model.policy + (f"-{arch}" if arch is not None else "")
     name = f"{tag}_{ds_name}_t{seed}_{digest(spec)}"
     train_dir = paths.shared / "train" / name
-    cmd = train_command(model.policy, model.args, gen.repo_id, gen.root, train_dir, steps=model.steps,
-                        batch_size=model.batch_size, seed=seed, num_workers=model.num_workers, job_name=name)
-    return TrainPlan(name=name, train_dir=train_dir, cmd=tuple(cmd), seed=seed)
+    steps = train_steps(model, gen)
+    cmd = () if steps is None else tuple(train_command(
+        model.policy, model.args, gen.repo_id, gen.root, train_dir, steps=steps, batch_size=model.batch_size,
+        seed=seed, num_workers=model.num_workers, job_name=name))
+    return TrainPlan(name=name, train_dir=train_dir, cmd=cmd, seed=seed)
 
 
 def unit_inputs(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> tuple[GenerationConfig, TrainPlan, str]:
     """The unit's dataset config, training plan and a key over everything its record depends on."""
     gen = generation_config(cfg.dataset(unit.dataset), unit.replicate, paths)
     plan = train_plan(cfg.model(unit.model), gen, unit.replicate, paths)
-    key = digest({
+    tests = cfg.tests_for(unit.dataset)
+    inputs = {
         "train": plan.name,
-        "tests": [env_fields(cfg.test_env(unit.dataset, t.name)) for t in cfg.tests] if cfg.evaluate else None,
-        "test_names": [t.name for t in cfg.tests],
+        "tests": [env_fields(cfg.test_env(unit.dataset, t.name)) for t in tests] if cfg.evaluate else None,
+        "test_names": [t.name for t in tests],
         "episodes": cfg.eval_episodes if cfg.evaluate else None,
         "equivariance": dataclasses.asdict(cfg.equivariance) if cfg.equivariance else None,
         "metrics": RUN_METRICS,
-    })
+    }
+    # Added only where they apply: the keys of the configs from before them stay as they were.
+    if cfg.latency is not None:
+        inputs["latency"] = dataclasses.asdict(cfg.latency)
+    if cfg.model(unit.model).policy == "cnn_lstm":
+        inputs["eval_env"] = VELOCITY_EVAL_ENV
+    key = digest(inputs)
     return gen, plan, key
 
 
@@ -173,5 +202,6 @@ __all__ = [
     "is_finished",
     "plan_units",
     "train_plan",
+    "train_steps",
     "unit_inputs",
 ]

@@ -25,7 +25,9 @@ def plot_rates(cfg: ExperimentConfig, rows: list[dict], metric: str, path: Path)
         for j, m in enumerate(cfg.models):
             xs, means, stds, lo, hi = [], [], [], [], []
             for i, d in enumerate(cfg.datasets):
-                r = next(r for r in rows if (r["dataset"], r["model"], r["test"]) == (d.name, m.name, t.name))
+                r = next((r for r in rows if (r["dataset"], r["model"], r["test"]) == (d.name, m.name, t.name)), None)
+                if r is None:  # a test that does not evaluate this dataset's models
+                    continue
                 s = r[metric]
                 x = i - 0.4 + width * (j + 0.5)
                 if s["n"]:

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.curves import curve_summary, plot_loss_curves, render_loss_table
 from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_rates, plot_yaw_errors
 from lerobot_eam.experiments.store import read_json
 from lerobot_eam.experiments.tables import aggregate, aggregate_equivariance, load_runs, render_table
@@ -28,6 +29,10 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     eq_rows = aggregate_equivariance(cfg, runs)
     timing = read_json(exp_dir / "analysis" / "timing.json")
     body = render_table(cfg, rows, eq_rows, timing)
+    curves = _loss_curves(cfg, runs) if cfg.loss_curve else []
+    summaries = [(label, s) for label, s in ((label, curve_summary(c)) for label, c in curves) if s is not None]
+    if summaries:
+        body = body.rstrip("\n") + "\n\n" + "\n".join(render_loss_table(summaries))
     heading = f"# {_title(cfg)}" + (" — QUICK smoke run, not a result" if cfg.quick_mode else "")
     table = exp_dir / "table.md"
     exp_dir.mkdir(parents=True, exist_ok=True)
@@ -40,6 +45,12 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
             plots.append(plot_rates(cfg, rows, "is_aimed", exp_dir / "aimed.png"))
         yaw_plot = plot_yaw_errors(cfg, runs, exp_dir / "yaw_errors.png")
         plots += [yaw_plot] if yaw_plot else []
+    if any(m.policy == "cnn_lstm" for m in cfg.models):
+        for metric in ("is_thesis_success", "stopping_accuracy"):
+            if any(r[metric]["n"] for r in rows):
+                plots.append(plot_rates(cfg, rows, metric, exp_dir / f"{metric}.png"))
+    if curves:
+        plots.append(plot_loss_curves(curves, f"{cfg.title}: training loss", exp_dir / "loss_curve.png"))
     if eq_rows:
         plots.append(plot_equivariance(cfg, eq_rows, exp_dir / "equivariance.png"))
     if timing:
@@ -49,6 +60,18 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     section = render_results_section(cfg, exp_dir, body, plots, map_files, runs)
     return {"table": table, "plots": plots, "maps": map_files, "section": section, "rows": rows,
             "equivariance": eq_rows, "runs": len(runs), "body": body, "run_records": runs}
+
+
+def _loss_curves(cfg: ExperimentConfig, runs: list[dict]) -> list[tuple[str, list]]:
+    """(label, ``[[step, loss], ...]``) of every run with a logged loss, in config order."""
+    out = []
+    for d in cfg.datasets:
+        for m in cfg.models:
+            for r in sorted((r for r in runs if r["dataset"]["name"] == d.name and r["model"]["name"] == m.name),
+                            key=lambda r: r["replicate"]):
+                if r["model"].get("loss_curve"):
+                    out.append((f"{d.display} / {m.display} r{r['replicate']}", r["model"]["loss_curve"]))
+    return out
 
 
 def publish(cfg: ExperimentConfig, exp_dir: str | Path, results_md: str | Path, docs_dir: str | Path,

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from lerobot_eam.experiments.analysis import checkpoint_equivariance, run_post_analyses
+from lerobot_eam.experiments.analysis import checkpoint_equivariance, run_post_analyses, time_policies
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.plan import (
     SCENE_SEED,
@@ -33,7 +33,7 @@ from lerobot_eam.experiments.plan import (
     unit_inputs,
 )
 from lerobot_eam.experiments.report import write_report
-from lerobot_eam.experiments.stages import ensure_checkpoint, ensure_dataset, ensure_eval
+from lerobot_eam.experiments.stages import ensure_checkpoint, ensure_dataset, ensure_eval, eval_env
 from lerobot_eam.experiments.store import machine_info, read_json, threads_per_job, write_json
 from lerobot_eam.lerobot_cli import log_package_to
 
@@ -46,22 +46,29 @@ THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 def run_unit(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths, async_envs: bool = True) -> dict:
     """Train (or reuse) the unit's model, evaluate it on every test, write ``runs/<run_id>.json``."""
     t0 = time.time()
-    gen, plan, key = unit_inputs(cfg, unit, paths)
+    gen, _, key = unit_inputs(cfg, unit, paths)
     dataset_spec, model = cfg.dataset(unit.dataset), cfg.model(unit.model)
     dataset = ensure_dataset(gen, paths, progress=False)
+    plan = unit_inputs(cfg, unit, paths)[1]  # an epoch budget's steps need the dataset's frame count
     train = ensure_checkpoint(plan, paths, f"train {unit.run_id}")
+    checkpoint = Path(train["checkpoint"])
     tests = {}
     if cfg.evaluate:
-        for test in cfg.tests:
-            tests[test.name] = ensure_eval(cfg, unit, test, Path(train["checkpoint"]), paths, async_envs)
+        for test in cfg.tests_for(unit.dataset):
+            tests[test.name] = ensure_eval(cfg, unit, test, checkpoint, paths, async_envs)
     analysis = {}
-    if cfg.equivariance is not None and model.policy == "eam":
+    if (cfg.equivariance is not None and model.policy == "eam") or cfg.latency is not None:
         import torch
 
         # torch may have been imported before OMP_NUM_THREADS was set for this job.
         torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS") or 1))
-        envs = [cfg.test_env(unit.dataset, t.name) for t in cfg.tests]
-        analysis["equivariance"] = checkpoint_equivariance(Path(train["checkpoint"]), envs, cfg.equivariance, SCENE_SEED)
+    if cfg.equivariance is not None and model.policy == "eam":
+        envs = [cfg.test_env(unit.dataset, t.name) for t in cfg.tests_for(unit.dataset)]
+        analysis["equivariance"] = checkpoint_equivariance(checkpoint, envs, cfg.equivariance, SCENE_SEED)
+    if cfg.latency is not None:
+        env = eval_env(model, cfg.test_env(unit.dataset, cfg.tests_for(unit.dataset)[0].name), checkpoint)
+        timed = time_policies({model.name: checkpoint}, env, cfg.latency.episodes, SCENE_SEED)[model.name]
+        analysis["latency"] = {**timed, "threads": os.environ.get("OMP_NUM_THREADS"), "machine": machine_info()}
     record = {
         "experiment": cfg.name,
         "quick": cfg.quick_mode,

@@ -11,10 +11,17 @@ import dataclasses
 import re
 from dataclasses import dataclass, field, fields
 
+from datasets_gen.generate import EXPERTS, VELOCITY_ENV
 from lerobot_eam.envs.configuration import PandaGraspConfig
 
-POLICIES = ("eam", "act")
-METRICS = ("is_reached", "is_success")
+POLICIES = ("eam", "act", "cnn_lstm")
+# Thesis metrics a ThesisRef may carry: ch. 8's reach (and lift), ch. 6's success and stopping accuracy (Eq. 6.1).
+METRICS = ("is_reached", "is_success", "is_thesis_success", "stopping_accuracy")
+# Thesis ch. 6: a velocity policy is judged at 150 steps when it never stopped.
+THESIS_VELOCITY_EPISODE_STEPS = 150
+# The env a cnn_lstm policy is evaluated in, on top of the test's: the velocity demonstrations'
+# env (random start pose, wrist camera, no live top image) and the thesis' 150 steps.
+VELOCITY_EVAL_ENV = {**VELOCITY_ENV, "episode_length": THESIS_VELOCITY_EPISODE_STEPS}
 EVAL_SEED_STRIDE = 1000  # replicate r is evaluated on seeds EVAL_SEED + 1000 r + [0, eval_episodes)
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 # Set by the runner for every run; a config must not fight over them.
@@ -55,6 +62,10 @@ def env_config(env: dict, what: str, base: PandaGraspConfig | None = None) -> Pa
 class DatasetSpec:
     """A training dataset of ``num_locations`` object placements (one grasp each by default).
 
+    ``expert``: ``"grasp"`` (EAM's demonstrations) or ``"velocity"`` (``--expert velocity``, the
+    velocity baseline's, thesis 5.1; EAM trains on them too: they hold the home view and the grasp
+    target). The default leaves the dataset's identity, and so its cache name, as before.
+
     Replicate ``r`` is generated with seed ``seed + r``: independently sampled placements. The
     placements of a seed depend only on (seed, location index), so for one seed the 20-location
     dataset is a prefix of the 75-location one (nested sample sizes, independent replicates).
@@ -66,9 +77,12 @@ class DatasetSpec:
     label: str | None = None
     grasps_per_location: int = 1
     seed: int = 0
+    expert: str = "grasp"
 
     def __post_init__(self) -> None:
         check_name("dataset", self.name)
+        if self.expert not in EXPERTS:
+            raise ConfigError(f"expert must be one of {EXPERTS}, got {self.expert!r}")
         if self.num_locations < 1:
             raise ConfigError(f"num_locations must be >= 1, got {self.num_locations}")
         if self.grasps_per_location < 1:
@@ -85,26 +99,31 @@ class DatasetSpec:
 class ModelSpec:
     """A policy trained with ``lerobot-train --policy.type=<policy> --policy.<k>=<v> ...``.
 
-    ``steps`` optimizer updates of ``batch_size`` frames; the final checkpoint
-    (``checkpoints/last``) is the one evaluated, never a selected one. Replicate ``r`` trains
-    with ``--seed=seed + r``.
+    ``steps`` optimizer updates of ``batch_size`` frames, or ``epochs`` passes over the training
+    dataset's frames (``steps = ceil(total_frames * epochs / batch_size)``,
+    :func:`lerobot_eam.policies.cnn_lstm.steps_for_epochs`, fixed once the dataset exists): exactly
+    one of the two. The final checkpoint (``checkpoints/last``) is the one evaluated, never a
+    selected one. Replicate ``r`` trains with ``--seed=seed + r``.
     """
 
     name: str
     policy: str
-    steps: int
+    steps: int | None = None
     args: dict = field(default_factory=dict)
     label: str | None = None
     batch_size: int = 16
     seed: int = 1000
     num_workers: int = 0
+    epochs: int | None = None
 
     def __post_init__(self) -> None:
         check_name("model", self.name)
         if self.policy not in POLICIES:
             raise ConfigError(f"policy must be one of {POLICIES}, got {self.policy!r}")
-        if self.steps < 1:
-            raise ConfigError(f"steps must be >= 1, got {self.steps}")
+        if (self.steps is None) == (self.epochs is None):
+            raise ConfigError(f"give exactly one of steps and epochs, got steps={self.steps}, epochs={self.epochs}")
+        if (self.steps or self.epochs) < 1:
+            raise ConfigError(f"steps / epochs must be >= 1, got {self.steps or self.epochs}")
         if self.batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
         if self.num_workers < 0:
@@ -126,6 +145,13 @@ class ModelSpec:
                     from_name(backbone)
                 except ValueError as e:
                     raise ConfigError(f"args.backbone: {e}") from None
+        if self.policy == "cnn_lstm":
+            from lerobot_eam.policies.cnn_lstm import CNNLSTMConfig
+
+            try:
+                CNNLSTMConfig(**{k: v for k, v in self.args.items() if k in ("encoder", "conv_channels", "kernel_size")})
+            except (ValueError, TypeError) as e:
+                raise ConfigError(f"args: {e}") from None
         if self.policy == "act" and self.args.get("pretrained_backbone_weights", "missing") is not None:
             raise ConfigError(
                 "an 'act' model needs args.pretrained_backbone_weights = null: the default ImageNet "
@@ -139,20 +165,31 @@ class ModelSpec:
     def describe(self) -> str:
         """The training configuration in one line, as stated under the results table."""
         args = ", ".join(f"{k}={'null' if v is None else v}" for k, v in self.args.items())
-        return f"`{self.policy}` ({args}); {self.steps} steps x batch {self.batch_size}, final checkpoint"
+        budget = f"{self.steps} steps" if self.steps is not None else f"{self.epochs} epochs (steps_for_epochs of the dataset)"
+        return f"`{self.policy}` ({args}); {budget} x batch {self.batch_size}, final checkpoint"
 
 
 @dataclass
 class TestSpec:
-    """A test condition: env overrides applied on top of the training dataset's env."""
+    """A test condition: env overrides applied on top of the training dataset's env.
+
+    ``datasets``: the training datasets whose models it tests (None: all), e.g. a right-half test
+    of the model trained on the left half only.
+    """
 
     name: str
     env: dict = field(default_factory=dict)
     label: str | None = None
+    datasets: list[str] | None = None
 
     def __post_init__(self) -> None:
         check_name("test", self.name)
         _check_env_keys(self.env, "env")
+        if self.datasets is not None and not self.datasets:
+            raise ConfigError("datasets must be null (all) or a non-empty list of dataset names")
+
+    def applies_to(self, dataset: str) -> bool:
+        return self.datasets is None or dataset in self.datasets
 
     @property
     def display(self) -> str:
@@ -231,6 +268,19 @@ class TimingSpec:
 
 
 @dataclass
+class LatencySpec:
+    """Per run, after its evaluations: ``select_action`` latency of its checkpoint in its first
+    test's evaluation env, ``episodes`` episodes in the run's own process (``--jobs`` > 1 shares
+    the cores: the post-run round-robin ``timing`` gives the reliable ratios)."""
+
+    episodes: int = 1
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
+
+
+@dataclass
 class QuickSpec:
     """``--quick``: a smoke run of the same plumbing with tiny sizes (results in ``<name>_quick/``)."""
 
@@ -255,12 +305,14 @@ __all__ = [
     "ConfigError",
     "DatasetSpec",
     "EquivarianceSpec",
+    "LatencySpec",
     "MapGridSpec",
     "ModelSpec",
     "QuickSpec",
     "TestSpec",
     "ThesisRef",
     "TimingSpec",
+    "VELOCITY_EVAL_ENV",
     "check_name",
     "env_config",
 ]

@@ -19,8 +19,9 @@ from pathlib import Path
 from datasets_gen.generate import GenerationConfig, generate, read_generation_record
 from lerobot_eam.envs.configuration import HOME_IMAGE_KEY, PandaGraspConfig
 from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.curves import log_freq_of, read_loss_curve
 from lerobot_eam.experiments.plan import ExperimentPaths, TrainPlan, Unit, eval_seed
-from lerobot_eam.experiments.specs import ModelSpec, TestSpec
+from lerobot_eam.experiments.specs import VELOCITY_EVAL_ENV, ModelSpec, TestSpec
 from lerobot_eam.experiments.store import digest, locked, machine_info, read_json, write_json
 from lerobot_eam.lerobot_cli import (
     EPISODE_LOG,
@@ -70,7 +71,8 @@ def ensure_dataset(gen: GenerationConfig, paths: ExperimentPaths, progress: bool
 
 
 def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dict:
-    """Train unless the final checkpoint exists; returns the checkpoint path and training wall time."""
+    """Train unless the final checkpoint exists; returns the checkpoint path, training wall time,
+    steps and the loss curve of the training log (``[[step, loss], ...]``, :mod:`.curves`)."""
     sidecar = plan.train_dir.with_name(plan.name + ".json")
     log = plan.train_dir.with_name(plan.name + ".log")
     with locked(paths.locks, plan.name):
@@ -78,6 +80,8 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
             meta = read_json(sidecar) or {}
             reused = True
         else:
+            if not plan.cmd:
+                raise RuntimeError(f"{desc}: no training command (an epoch budget needs its dataset generated first)")
             if plan.train_dir.exists():
                 shutil.rmtree(plan.train_dir)  # an unfinished run: lerobot-train refuses an existing dir
             train_s = run_logged(list(plan.cmd), log, desc)
@@ -85,6 +89,8 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
                     "threads": os.environ.get("OMP_NUM_THREADS"), "finished_at": time.strftime("%Y-%m-%d %H:%M:%S")}
             write_json(sidecar, meta)
             reused = False
+    cmd = meta.get("cmd") or list(plan.cmd)
+    log_freq = log_freq_of(cmd)
     return {
         "train_dir": str(plan.train_dir),
         "checkpoint": str(plan.checkpoint),
@@ -93,6 +99,8 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         "train_threads": meta.get("threads"),
         "train_machine": meta.get("machine"),
         "seed": plan.seed,
+        "steps": next((int(a.split("=", 1)[1]) for a in cmd if a.startswith("--steps=")), None),
+        "loss_curve": read_loss_curve(log, log_freq) if log_freq else [],
         "reused": reused,
         "log": str(log),
     }
@@ -108,7 +116,11 @@ def _logs_every_metric(log: Path) -> bool:
 
 def eval_env(model: ModelSpec, env: PandaGraspConfig, checkpoint: Path) -> PandaGraspConfig:
     """The env ``model`` is evaluated in: ``env``, with the live top camera off for an EAM policy
-    that reads only the home image (it plans once from it; rendering dominates a CPU env step)."""
+    that reads only the home image (it plans once from it; rendering dominates a CPU env step);
+    for a ``cnn_lstm`` policy ``env`` with :data:`~.specs.VELOCITY_EVAL_ENV` (random start pose,
+    wrist camera, the thesis' 150 steps). The seeds place the objects alike either way."""
+    if model.policy == "cnn_lstm":
+        return dataclasses.replace(env, **VELOCITY_EVAL_ENV)
     if model.policy != "eam":
         return env
     cfg = read_json(checkpoint / "config.json") or {}

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.specs import METRICS
 from lerobot_eam.lerobot_cli import EPISODE_LOG, YAW_ERROR_KEYS, env_fields, seeded_episodes
 
 logger = logging.getLogger(__name__)
@@ -22,10 +23,14 @@ METRIC_LABELS = {
     "is_reached": "is_reached % (thesis metric: TCP in grasp region at close)",
     "is_aimed": "is_aimed % (commanded grasp point in grasp region)",
     "is_success": "is_success % (lifted and held)",
+    "is_thesis_success": "is_thesis_success % (thesis ch. 6: TCP in grasp region when stopped, or at 150 steps)",
+    "stopping_accuracy": "stopping accuracy % (thesis Eq. 6.1: stopped / thesis successes)",
     "grasp_err_mm": "grasp error mm (median TCP-to-object-centre at close)",
     "yaw_err_deg": "yaw error deg (median, TCP vs object at close)",
     "cmd_yaw_err_deg": "commanded yaw error deg (median, vs object at reset)",
+    "latency_ms": "select_action ms (median call, per run)",
 }
+THESIS_REPLICATES = 4  # thesis 8.1 / ch. 6: four instances of each model
 REUSED_NOTE = (
     "\\* at least one replicate's checkpoint came from the shared cache (trained by an earlier invocation or "
     "another experiment with the same dataset and training config); its training time is the one recorded "
@@ -107,10 +112,9 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     for d in cfg.datasets:
         for m in cfg.models:
             cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
-            for t in cfg.tests if cfg.evaluate else []:
+            for t in cfg.tests_for(d.name) if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
-                ref = cfg.thesis_value(d.name, m.name, t.name, "is_reached")
-                ref_s = cfg.thesis_value(d.name, m.name, t.name, "is_success")
+                refs = {k: cfg.thesis_value(d.name, m.name, t.name, k) for k in METRICS}
                 rows.append({
                     "dataset": d.name, "model": m.name, "test": t.name,
                     "is_reached": summarize(e["is_reached_pct"] for e in evals),
@@ -121,14 +125,18 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     # Medians per evaluation; evaluations from before the yaw errors were logged show a dash.
                     "yaw_err_deg": summarize(e.get("median_yaw_error_deg") for e in evals),
                     "cmd_yaw_err_deg": summarize(e.get("median_cmd_yaw_error_deg") for e in evals),
+                    # Thesis ch. 6 metrics: None in logs from before they existed.
+                    "is_thesis_success": summarize(e.get("is_thesis_success_pct") for e in evals),
+                    "stopping_accuracy": summarize(None if e.get("stopping_accuracy") is None else 100.0 * e["stopping_accuracy"]
+                                                   for e in evals),
+                    "latency_ms": summarize(((r.get("analysis") or {}).get("latency") or {}).get("median_call_ms") for r in cell),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
                     "train_reused": any(r["model"].get("reused") for r in cell),
                     "eval_s": summarize(e.get("eval_s") for e in evals),
-                    "thesis_is_reached": None if ref is None else ref.value,
-                    "thesis_is_success": None if ref_s is None else ref_s.value,
+                    **{f"thesis_{k}": None if ref is None else ref.value for k, ref in refs.items()},
                     "thesis_is_aimed": None,  # the thesis reports reach only
-                    "thesis_source": (ref or ref_s).source if (ref or ref_s) else None,
+                    "thesis_source": next((ref.source for ref in refs.values() if ref), None),
                 })
     return rows
 
@@ -141,7 +149,7 @@ def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict]) -> dict[tuple[str
     for d in cfg.datasets:
         for m in cfg.models:
             cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
-            for t in cfg.tests if cfg.evaluate else []:
+            for t in cfg.tests_for(d.name) if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
                 pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in YAW_ERROR_KEYS}
                 if any(pooled.values()):
@@ -194,7 +202,8 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     lines = [
         f"{cfg.description}",
         "",
-        f"Protocol: {reps} replicate(s) per cell (each its own dataset seed, training seed and block of eval seeds), "
+        ("" if reps >= THESIS_REPLICATES else f"**{reps} replicate(s) per cell, not the thesis' {THESIS_REPLICATES}** (cost: see the notes). ")
+        + f"Protocol: {reps} replicate(s) per cell (each its own dataset seed, training seed and block of eval seeds), "
         f"{evaluation}, always the final checkpoint (`checkpoints/last`, never a selected one). Cells: mean ± sample "
         "std over replicates [min, max]; a single replicate shows its value only.",
         "",
@@ -206,11 +215,19 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         header += ["thesis %"] if has_thesis else []
         show_err = any(r["grasp_err_mm"]["n"] for r in rows)
         show_yaw = any(r["yaw_err_deg"]["n"] or r["cmd_yaw_err_deg"]["n"] for r in rows)
+        # Thesis ch. 6 columns: only where a velocity policy is compared (other tables keep their columns).
+        ch6 = [k for k in ("is_thesis_success", "stopping_accuracy") if any(m.policy == "cnn_lstm" for m in cfg.models)
+               and any(r[k]["n"] for r in rows)]
+        ch6_ref = {k: any(r[f"thesis_{k}"] is not None for r in rows) for k in ch6}
+        for k in ch6:
+            header += [METRIC_LABELS[k]] + (["thesis %"] if ch6_ref[k] else [])
         header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"]]
         header += [METRIC_LABELS["grasp_err_mm"]] if show_err else []
         header += [METRIC_LABELS["yaw_err_deg"], METRIC_LABELS["cmd_yaw_err_deg"]] if show_yaw else []
         header += ["replicates x episodes"]
         header += ["train s / run"] if show_train else []
+        show_latency = any(r["latency_ms"]["n"] for r in rows)
+        header += [METRIC_LABELS["latency_ms"]] if show_latency else []
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in rows:
             eps = sorted(set(r["episodes"]))
@@ -220,18 +237,24 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
                 ref = r["thesis_is_reached"]
                 cells.append(_fmt_value(ref) if ref is not None else (_fmt_value(r["thesis_is_success"]) + " (lift)"
                                                                        if r["thesis_is_success"] is not None else "–"))
+            for k in ch6:
+                cells += [fmt_stat(r[k])] + ([_fmt_value(r[f"thesis_{k}"])] if ch6_ref[k] else [])
             cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"])]
             cells += [fmt_stat(r["grasp_err_mm"])] if show_err else []
             cells += [fmt_stat(r["yaw_err_deg"]), fmt_stat(r["cmd_yaw_err_deg"])] if show_yaw else []
             cells.append(reps_cell)
             if show_train:
                 cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
+            cells += [fmt_stat(r["latency_ms"], 2)] if show_latency else []
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         if show_train and any(r["train_reused"] for r in rows):
             lines += [REUSED_NOTE, ""]
         sources = sorted({r["thesis_source"] for r in rows if r["thesis_source"]})
-        if sources:
+        if sources and ch6:
+            lines += [f"Thesis numbers: {', '.join(sources)} (CoppeliaSim, ch. 6: success = TCP inside the grasp region "
+                      "when the stop fires, or at 150 steps, no lift: our is_thesis_success; stopping accuracy Eq. 6.1).", ""]
+        elif sources:
             lines += [f"Thesis numbers: {', '.join(sources)} (CoppeliaSim; success there = TCP inside the grasp region, "
                       "no lift, i.e. our is_reached).", ""]
     if eq_rows:
@@ -271,7 +294,8 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     lines += ["Models:", ""]
     lines += [f"- **{m.display}**: {m.describe()}" for m in cfg.models]
     lines += ["", "Test conditions (env overrides on top of the training data's env):", ""]
-    lines += [f"- **{t.display}**: `{json.dumps(t.env)}`" for t in cfg.tests]
+    lines += [f"- **{t.display}**: `{json.dumps(t.env)}`" + ("" if t.datasets is None else
+              f" (models trained on {', '.join(cfg.dataset(n).display for n in t.datasets)})") for t in cfg.tests]
     lines += ["", "Training data:", ""]
     lines += [f"- **{d.display}**: {d.num_locations} locations x {d.grasps_per_location} grasp(s), env `{json.dumps(env_fields(d.env))}`, "
               f"seeds {d.seed}..{d.seed + cfg.replicates - 1}" for d in cfg.datasets]

@@ -1,0 +1,101 @@
+"""Training-loss curves from ``lerobot-train``'s log: where a training budget leaves the loss.
+
+``lerobot-train`` logs one line per ``--log_freq`` steps (``step:... loss:<mean over the interval>
+...``); its step counter is abbreviated past 1000 (``step:2K``), so the ``i``-th logged line is
+taken as step ``(i + 1) * log_freq`` (a run that was not resumed logs every interval once).
+Losses are the policy's own training loss (its ``forward``), in its units.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_eam.viz import save_figure
+
+_LOSS_LINE = re.compile(r"\bstep:\S+ smpl:\S+ ep:\S+ epch:\S+ loss:([-+0-9.eE]+|nan|inf)")
+# A budget "still falls" where the loss of its last tenth of logged steps is this much (percent)
+# below that of the tenth ending at 80 % of the steps.
+STILL_FALLING_PCT = 5.0
+
+
+def log_freq_of(cmd: list[str] | tuple[str, ...]) -> int | None:
+    """The ``--log_freq`` of a ``lerobot-train`` command line (None when it has none)."""
+    for arg in cmd:
+        if arg.startswith("--log_freq="):
+            return int(arg.split("=", 1)[1])
+    return None
+
+
+def read_loss_curve(log: Path, log_freq: int) -> list[list[float]]:
+    """``[[step, loss], ...]`` of a ``lerobot-train`` log (empty when the log is missing).
+
+    ``log`` may hold tqdm's carriage-return progress output between the logged lines.
+    """
+    if not Path(log).exists():
+        return []
+    text = Path(log).read_text(errors="replace")
+    return [[float((i + 1) * log_freq), float(m.group(1))] for i, m in enumerate(_LOSS_LINE.finditer(text))]
+
+
+def curve_summary(curve: list[list[float]]) -> dict | None:
+    """Where a curve stands when training stops: ``steps`` (last logged), ``start`` (first logged
+    loss), ``mid`` (loss at half the steps), ``end`` (mean of the last tenth of the logged points)
+    and ``last_fifth_change_pct`` (``end`` against the same number of points ending at 80 % of the
+    steps, percent; negative = still falling); ``still_falling`` when that is below
+    ``-STILL_FALLING_PCT``. None for fewer than 5 logged points."""
+    if len(curve) < 5:
+        return None
+    steps, loss = np.asarray(curve, dtype=np.float64).T
+    k = max(1, len(loss) // 10)
+    end = float(loss[-k:].mean())
+    i80 = int(np.searchsorted(steps, 0.8 * steps[-1], side="right"))
+    before = float(loss[max(0, i80 - k):max(1, i80)].mean())
+    change = 100.0 * (end - before) / abs(before) if before else 0.0
+    return {
+        "steps": int(steps[-1]),
+        "start": float(loss[0]),
+        "mid": float(loss[int(np.searchsorted(steps, 0.5 * steps[-1]))]),
+        "end": end,
+        "last_fifth_change_pct": change,
+        "still_falling": change < -STILL_FALLING_PCT,
+    }
+
+
+def render_loss_table(curves: list[tuple[str, dict]]) -> list[str]:
+    """Markdown lines: one row per (label, :func:`curve_summary`) with its verdict."""
+    lines = [
+        "Training loss where each budget cuts it off (`lerobot-train`'s logged loss, mean over each logging "
+        f"interval; end = mean of the last tenth of the logged points; change = end against the tenth ending at "
+        f"80 % of the steps; 'still falling' = more than {STILL_FALLING_PCT:g} % lower over that last fifth):",
+        "",
+        "| run | steps | first logged loss | loss at half the steps | loss at the end | change over the last fifth | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label, s in curves:
+        verdict = "still falling" if s["still_falling"] else "flattened"
+        lines.append(f"| {label} | {s['steps']} | {s['start']:.4g} | {s['mid']:.4g} | {s['end']:.4g} | "
+                     f"{s['last_fifth_change_pct']:+.1f} % | {verdict} |")
+    return lines + [""]
+
+
+def plot_loss_curves(curves: list[tuple[str, list[list[float]]]], title: str, path: Path) -> Path:
+    """``loss_curve.png``: training loss against steps, one line per run, log-scaled loss."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for label, curve in curves:
+        steps, loss = np.asarray(curve, dtype=np.float64).T
+        ax.plot(steps, loss, label=label, linewidth=1.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("training loss (log scale)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    return save_figure(fig, path, dpi=100)
+
+
+__all__ = ["STILL_FALLING_PCT", "curve_summary", "log_freq_of", "plot_loss_curves", "read_loss_curve", "render_loss_table"]
