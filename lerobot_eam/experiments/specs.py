@@ -134,24 +134,17 @@ class ModelSpec:
         for k, v in self.args.items():
             if not isinstance(v, str | int | float | bool | type(None)):
                 raise ConfigError(f"args.{k}: values are passed as --policy.{k}=<value>, got a {type(v).__name__}")
-        if self.policy == "eam":
-            backbone = self.args.get("backbone")
-            if not isinstance(backbone, str):
-                raise ConfigError("an 'eam' model needs args.backbone ('unet', 'C4', 'C8', 'D4', ...)")
-            if backbone != "unet":
-                from lerobot_eam.backbones import from_name
-
-                try:
-                    from_name(backbone)
-                except ValueError as e:
-                    raise ConfigError(f"args.backbone: {e}") from None
-        if self.policy == "cnn_lstm":
-            from lerobot_eam.policies.cnn_lstm import CNNLSTMConfig
+        if self.policy == "eam" and not isinstance(self.args.get("backbone"), str):
+            raise ConfigError("an 'eam' model needs args.backbone ('unet', 'C4', 'C8', 'D4', ...)")
+        # The network's group: EAM's backbone ('unet' plain), the velocity baseline's encoder ('cnn' plain, the default).
+        key, plain = {"eam": ("backbone", "unet"), "cnn_lstm": ("encoder", "cnn")}.get(self.policy, (None, None))
+        if key is not None and self.args.get(key, plain) != plain:
+            from lerobot_eam.backbones import from_name
 
             try:
-                CNNLSTMConfig(**{k: v for k, v in self.args.items() if k in ("encoder", "conv_channels", "kernel_size")})
+                from_name(self.args[key])
             except (ValueError, TypeError) as e:
-                raise ConfigError(f"args: {e}") from None
+                raise ConfigError(f"args.{key}: {e}") from None
         if self.policy == "act" and self.args.get("pretrained_backbone_weights", "missing") is not None:
             raise ConfigError(
                 "an 'act' model needs args.pretrained_backbone_weights = null: the default ImageNet "
