@@ -43,7 +43,9 @@ def tiny_config(name: str = "tiny") -> dict:
 def test_shipped_configs_parse_and_follow_the_thesis_protocol(path):
     cfg = load_config(path)
     assert cfg.name == path.stem  # results/<name>/ matches the file name
-    assert cfg.replicates == 4 and cfg.eval_episodes == 50
+    assert cfg.eval_episodes == 50
+    # Fewer replicates than the thesis' 4 only where the config's notes give the reason (the cost).
+    assert cfg.replicates == 4 or any(f"{cfg.replicates} replicate" in n for n in cfg.notes)
     quick = cfg.for_quick()
     assert quick.results_name == f"{cfg.name}_quick" and quick.replicates == 1
     assert all(d.num_locations <= 3 for d in quick.datasets) and all(m.steps <= 10 for m in quick.models)

@@ -11,8 +11,8 @@ Modules, each importing only those before it:
 
 - :mod:`.specs` (the parts of a config), :mod:`.config` (:class:`ExperimentConfig`, the schema),
   :mod:`.parsing` (strict JSON -> dataclasses);
-- :mod:`.store` (digests, atomic JSON, locks, machine info), :mod:`.plan` (runs, their paths,
-  seeds and cache keys);
+- :mod:`.store` (digests, atomic JSON, locks, machine info), :mod:`.curves` (training-loss
+  curves from ``lerobot-train``'s log), :mod:`.plan` (runs, their paths, seeds and cache keys);
 - :mod:`.analysis` (map equivariance, map grids, latency), :mod:`.stages` (datasets, training,
   evaluation: cached), :mod:`.tables` and :mod:`.plots` (statistics, table, figures),
   :mod:`.report` (``table.md``, ``results_section.md``, RESULTS.md), :mod:`.runner` (one run, the
