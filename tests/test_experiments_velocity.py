@@ -78,6 +78,10 @@ def test_a_velocity_dataset_is_generated_by_the_velocity_expert_in_its_env(tmp_p
     del data["datasets"][0]["expert"]
     assert Path(grasp.root).name == Path(generation_config(parse_config(data).dataset("full"), 0, paths).root).name
     assert Path(grasp.root).name != Path(gen.root).name and Path(grasp.root).name.startswith("cube_n2x3_s0_")
+    # EAM's label is the grasp expert's action frames: on a velocity row it trains on those of the same placements.
+    eam = unit_inputs(cfg, Unit("full", "eam", 0), paths)[0]
+    assert eam.expert == "grasp" and (eam.seed, eam.num_locations, eam.grasps_per_location) == (0, 2, 3)
+    assert eam.root == grasp.root and unit_inputs(cfg, Unit("full", "C8", 0), paths)[0].root == gen.root
 
 
 def test_an_epoch_budget_becomes_steps_once_the_dataset_exists(tmp_path, monkeypatch):

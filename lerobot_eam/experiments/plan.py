@@ -88,18 +88,25 @@ def eval_seed(replicate: int) -> int:
     return EVAL_SEED + EVAL_SEED_STRIDE * replicate
 
 
-def generation_config(spec: DatasetSpec, replicate: int, paths: ExperimentPaths) -> GenerationConfig:
-    """The :class:`GenerationConfig` of replicate ``replicate`` of ``spec``, rooted in the shared cache."""
+def generation_config(spec: DatasetSpec, replicate: int, paths: ExperimentPaths, policy: str | None = None) -> GenerationConfig:
+    """The :class:`GenerationConfig` of replicate ``replicate`` of ``spec``, rooted in the shared cache;
+    with ``policy``, the demonstrations that policy trains on (:meth:`DatasetSpec.expert_for`)."""
     seed = spec.seed + replicate
     probe = GenerationConfig(repo_id="eam_exp/probe", root="", num_locations=spec.num_locations,
-                             grasps_per_location=spec.grasps_per_location, seed=seed, env=spec.env, expert=spec.expert)
+                             grasps_per_location=spec.grasps_per_location, seed=seed, env=spec.env,
+                             expert=spec.expert_for(policy))
     identity = probe.identity()  # holds the expert only when it is not the default one
     identity.pop("repo_id")
     identity["num_locations"] = spec.num_locations
     per_location = f"x{spec.grasps_per_location}" if spec.grasps_per_location > 1 else ""
-    expert = "" if spec.expert == "grasp" else f"{spec.expert}-"
+    expert = "" if probe.expert == "grasp" else f"{probe.expert}-"
     name = f"{expert}{spec.env.object}_n{spec.num_locations}{per_location}_s{seed}_{digest(identity)}"
     return dataclasses.replace(probe, repo_id=f"eam_exp/{name}", root=str(paths.shared / "datasets" / name))
+
+
+def unit_generation(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> GenerationConfig:
+    """The dataset ``unit``'s model trains on (its policy's expert, :meth:`DatasetSpec.expert_for`)."""
+    return generation_config(cfg.dataset(unit.dataset), unit.replicate, paths, cfg.model(unit.model).policy)
 
 
 def dataset_complete(gen: GenerationConfig) -> bool:
@@ -165,7 +172,7 @@ def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: E
 
 def unit_inputs(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> tuple[GenerationConfig, TrainPlan, str]:
     """The unit's dataset config, training plan and a key over everything its record depends on."""
-    gen = generation_config(cfg.dataset(unit.dataset), unit.replicate, paths)
+    gen = unit_generation(cfg, unit, paths)
     plan = train_plan(cfg.model(unit.model), gen, unit.replicate, paths)
     tests = cfg.tests_for(unit.dataset)
     inputs = {
@@ -203,5 +210,6 @@ __all__ = [
     "plan_units",
     "train_plan",
     "train_steps",
+    "unit_generation",
     "unit_inputs",
 ]

@@ -27,9 +27,9 @@ from lerobot_eam.experiments.plan import (
     ExperimentPaths,
     Unit,
     dataset_complete,
-    generation_config,
     is_finished,
     plan_units,
+    unit_generation,
     unit_inputs,
 )
 from lerobot_eam.experiments.report import write_report
@@ -170,7 +170,7 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
         pool = stack.enter_context(_pool(jobs)) if jobs > 1 and todo else None
         bad_datasets = _generate_datasets(cfg, todo, paths, pool, progress)
         for u in todo:
-            root = generation_config(cfg.dataset(u.dataset), u.replicate, paths).root
+            root = unit_generation(cfg, u, paths).root
             if root in bad_datasets:
                 failed[u.run_id] = f"dataset {root} failed: {bad_datasets[root]}"
         runnable = [u for u in todo if u.run_id not in failed]
@@ -230,7 +230,7 @@ def _generate_datasets(cfg: ExperimentConfig, todo: list[Unit], paths: Experimen
     them). Returns ``{root: error}`` for datasets that could not be generated."""
     gens = {}
     for u in todo:
-        g = generation_config(cfg.dataset(u.dataset), u.replicate, paths)
+        g = unit_generation(cfg, u, paths)
         gens[g.root] = g
     missing = [g for g in gens.values() if not dataset_complete(g)]
     bad: dict[str, str] = {}

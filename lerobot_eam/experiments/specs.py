@@ -15,6 +15,9 @@ from datasets_gen.generate import EXPERTS, VELOCITY_ENV
 from lerobot_eam.envs.configuration import PandaGraspConfig
 
 POLICIES = ("eam", "act", "cnn_lstm")
+# Policies that learn from the velocity expert's labels; the others read their labels from the grasp
+# expert's actions (EAM's grasp point is every action frame's x, y), see DatasetSpec.expert_for.
+VELOCITY_POLICIES = ("cnn_lstm",)
 # Thesis metrics a ThesisRef may carry: ch. 8's reach (and lift), ch. 6's success and stopping accuracy (Eq. 6.1).
 METRICS = ("is_reached", "is_success", "is_thesis_success", "stopping_accuracy")
 # Thesis ch. 6: a velocity policy is judged at 150 steps when it never stopped.
@@ -63,8 +66,11 @@ class DatasetSpec:
     """A training dataset of ``num_locations`` object placements (one grasp each by default).
 
     ``expert``: ``"grasp"`` (EAM's demonstrations) or ``"velocity"`` (``--expert velocity``, the
-    velocity baseline's, thesis 5.1; EAM trains on them too: they hold the home view and the grasp
-    target). The default leaves the dataset's identity, and so its cache name, as before.
+    velocity baseline's, thesis 5.1). The default leaves the dataset's identity, and so its cache
+    name, as before. A velocity dataset's row trains its ``cnn_lstm`` models on the velocity
+    demonstrations and its EAM / ACT models on the grasp expert's demonstrations of the same
+    placements (:meth:`expert_for`): EAM reads its grasp label from every action frame, which a
+    velocity demonstration's straight approach does not hold.
 
     Replicate ``r`` is generated with seed ``seed + r``: independently sampled placements. The
     placements of a seed depend only on (seed, location index), so for one seed the 20-location
@@ -93,6 +99,10 @@ class DatasetSpec:
     @property
     def display(self) -> str:
         return self.label or self.name
+
+    def expert_for(self, policy: str | None) -> str:
+        """The expert whose demonstrations train ``policy`` on this dataset (None: ``expert``)."""
+        return self.expert if policy is None or policy in VELOCITY_POLICIES else "grasp"
 
 
 @dataclass
@@ -306,6 +316,7 @@ __all__ = [
     "ThesisRef",
     "TimingSpec",
     "VELOCITY_EVAL_ENV",
+    "VELOCITY_POLICIES",
     "check_name",
     "env_config",
 ]

@@ -298,7 +298,9 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
               f" (models trained on {', '.join(cfg.dataset(n).display for n in t.datasets)})") for t in cfg.tests]
     lines += ["", "Training data:", ""]
     lines += [f"- **{d.display}**: {d.num_locations} locations x {d.grasps_per_location} grasp(s), env `{json.dumps(env_fields(d.env))}`, "
-              f"seeds {d.seed}..{d.seed + cfg.replicates - 1}" for d in cfg.datasets]
+              f"seeds {d.seed}..{d.seed + cfg.replicates - 1}" + ("" if d.expert == "grasp" else
+              f"; `--expert {d.expert}` demonstrations for the cnn_lstm models, the grasp expert's of the same placements for the others")
+              for d in cfg.datasets]
     notes = list(cfg.notes)
     yaw_judged = [r["yaw_err_deg"]["n"] > 0 for r in rows if r["is_reached"]["n"]]
     if yaw_judged and any(yaw_judged):
