@@ -46,6 +46,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .envs.configuration import MIN_GRASP_HEIGHT_M
 from .workspace import Workspace
 
 MapKind = Literal["gradient", "one_hot"]
@@ -122,6 +123,14 @@ def make_target_maps(
     are snapped onto it; farther ones raise :class:`~lerobot_eam.workspace.OutsideWorkspaceError`.
     """
     device = xy.device if isinstance(xy, torch.Tensor) else None
+    rows, cols = target_pixels(workspace, xy)
+    return maps_from_pixels(rows, cols, workspace.height_px, workspace.width_px, kind, neighbourhood, device=device)
+
+
+def target_pixels(
+    workspace: Workspace, xy: torch.Tensor | np.ndarray | Sequence[Sequence[float]]
+) -> tuple[list[int], list[int]]:
+    """The pixels (rows, cols) that :func:`make_target_maps` puts the peaks of base-frame points ``xy`` (B, 2) m at."""
     pts = xy.detach().cpu().double().numpy().copy() if isinstance(xy, torch.Tensor) else np.array(xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"xy must have shape (B, 2) (base-frame x, y in metres), got {pts.shape}")
@@ -133,9 +142,7 @@ def make_target_maps(
         pts[:, i] = np.where((v < lo) & (v >= lo - tol), lo, np.where((v > hi) & (v <= hi + tol), hi, v))
     # Per point through Workspace.pixel_index so rounding and clamping live in one place only.
     pix = [workspace.pixel_index(float(x), float(y)) for x, y in pts]
-    rows = [p[0] for p in pix]
-    cols = [p[1] for p in pix]
-    return maps_from_pixels(rows, cols, workspace.height_px, workspace.width_px, kind, neighbourhood, device=device)
+    return [p[0] for p in pix], [p[1] for p in pix]
 
 
 def angle_weights(
@@ -388,9 +395,8 @@ def decode_grasp(
     if (h, w) != (workspace.height_px, workspace.width_px):
         raise ValueError(f"map size {(h, w)} does not match the workspace grid ({workspace.height_px}, {workspace.width_px})")
     m = scores.float() if not scores.is_floating_point() else scores
-    _as_batched_maps(m.amax(1, keepdim=True))  # NaN / inf checks
-    flat = m.reshape(b, -1).argmax(1)
-    bins, pix = flat // (h * w), flat % (h * w)
+    bins, r0, c0 = peak_cells(m)
+    pix = r0 * w + c0
     bi = torch.arange(b, device=m.device)
     if subpixel:  # on the peak bin's map, whose argmax is the peak pixel
         rows, cols = decode_pixel(m[bi, bins][:, None], subpixel=True)
@@ -399,7 +405,6 @@ def decode_grasp(
     x, y = workspace.pixel_to_world(rows.cpu().double().numpy(), cols.cpu().double().numpy())
     offset = torch.zeros(b, dtype=torch.float64, device=m.device)
     if k >= 3:
-        r0, c0 = pix // w, pix % w
         fibre = m[bi, :, r0, c0].double()  # (B, K) at the peak pixel
         v = torch.stack([fibre[bi, (bins - 1) % k], fibre[bi, bins], fibre[bi, (bins + 1) % k]], dim=1)
         v = v - v.amin(dim=1, keepdim=True)
@@ -409,3 +414,92 @@ def decode_grasp(
     yaw = torch.as_tensor(workspace.map_angle_to_yaw(phi), dtype=dtype, device=m.device)
     xy = torch.as_tensor(np.stack([x, y], axis=-1), dtype=dtype, device=m.device)
     return xy, yaw
+
+
+def peak_cells(maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The argmax cell of each map over (channel, pixel): (B, C, H, W) -> ``(channels, rows, cols)``, each (B,) long.
+
+    The first maximum on ties, like :func:`decode_pixel`; a monotone activation (sigmoid,
+    :func:`angle_scores`) leaves it unchanged, so on raw logits it is the pixel that
+    :func:`decode_map` / :func:`decode_grasp` decode (before their sub-pixel refinement).
+    """
+    if maps.ndim != 4:
+        raise ValueError(f"maps must be (B, C, H, W), got shape {tuple(maps.shape)}")
+    m = maps.float() if not maps.is_floating_point() else maps
+    _as_batched_maps(m.amax(1, keepdim=True))  # NaN / inf checks
+    _, _, h, w = m.shape
+    flat = m.reshape(m.shape[0], -1).argmax(1)
+    pix = flat % (h * w)
+    return flat // (h * w), pix // w, pix % w
+
+
+# ---------------------------------------------------------------------------------------------
+# grasp height (issue H)
+# ---------------------------------------------------------------------------------------------
+HEIGHT_SOURCES = ("depth", "learned")
+# The learned height channel holds heights in decimetres: the 1-5 cm grasp heights are 0.1-0.5,
+# the scale of the map logits its head shares the features with.
+LEARNED_HEIGHT_UNIT_M = 0.1
+
+
+def values_at_pixels(images: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+    """``images[b, 0, rows[b], cols[b]]``: (B, 1, H, W) and integer (B,) rows / cols -> (B,), same dtype."""
+    if images.ndim != 4 or images.shape[1] != 1:
+        raise ValueError(f"expected one channel per image, (B, 1, H, W), got shape {tuple(images.shape)}")
+    bi = torch.arange(images.shape[0], device=images.device)
+    return images[bi, 0, rows.to(images.device).long(), cols.to(images.device).long()]
+
+
+def grasp_height_from_top(top_height_m: torch.Tensor) -> torch.Tensor:
+    """Grasp height (TCP z above the table top, m) of a box whose top is ``top_height_m`` above the table.
+
+    A top-down camera sees only the top, so for an object standing on the table its mid height is
+    half of it; never below the table clearance. The expert's rule
+    (:func:`lerobot_eam.envs.configuration.grasp_height_for`), element-wise.
+    """
+    return (torch.as_tensor(top_height_m) / 2).clamp(min=MIN_GRASP_HEIGHT_M)
+
+
+def decode_height(
+    source: str,
+    rows: torch.Tensor,
+    cols: torch.Tensor,
+    depth_m: torch.Tensor | None = None,
+    height_map: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Grasp heights (B,), base-frame z above the table top, metres, at the chosen pixels ``(rows, cols)``.
+
+    ``source="depth"``: :func:`grasp_height_from_top` of ``depth_m`` (B, 1, H, W), the top camera's
+    heights above the table (m), at the pixel. ``"learned"``: the backbone's height channel
+    ``height_map`` (B, 1, H, W, in units of :data:`LEARNED_HEIGHT_UNIT_M`) at the pixel, never
+    below the table clearance.
+    """
+    if source == "depth":
+        if depth_m is None:
+            raise ValueError("height source 'depth' needs the depth image")
+        return grasp_height_from_top(values_at_pixels(depth_m, rows, cols))
+    if source == "learned":
+        if height_map is None:
+            raise ValueError("height source 'learned' needs the backbone's height channel")
+        return (values_at_pixels(height_map, rows, cols) * LEARNED_HEIGHT_UNIT_M).clamp(min=MIN_GRASP_HEIGHT_M)
+    raise ValueError(f"height source must be one of {HEIGHT_SOURCES}, got {source!r}")
+
+
+def height_loss(
+    height_map: torch.Tensor,
+    workspace: Workspace,
+    xy: torch.Tensor,
+    z_m: torch.Tensor,
+    valid: torch.Tensor,
+) -> torch.Tensor:
+    """L1 loss of the learned height channel at the labels' pixels, in :data:`LEARNED_HEIGHT_UNIT_M`.
+
+    ``height_map`` (B, 1, H, W); ``xy`` (B, 2) base-frame grasp points and ``z_m`` (B,) their grasp
+    heights, metres; ``valid`` (B,) bool: the samples whose ``z_m`` is a grasp height (0 when none is).
+    The label pixel is :meth:`Workspace.pixel_index`'s, the pixel a target map peaks at
+    (:func:`make_target_maps`).
+    """
+    rows, cols = target_pixels(workspace, xy)
+    pred = values_at_pixels(height_map, torch.as_tensor(rows), torch.as_tensor(cols))
+    err = (pred - z_m.to(pred) / LEARNED_HEIGHT_UNIT_M).abs() * valid.to(pred)
+    return err.sum() / valid.sum().clamp(min=1)

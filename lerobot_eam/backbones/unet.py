@@ -123,8 +123,13 @@ class EAMBackbone(nn.Module):
             angle ``b * 180 / K`` deg (:mod:`.orientation`); a plain net's head has ``K`` channels,
             a G-CNN's reads ``2K / n`` regular fields as orientations, so rotating the scene by a
             group rotation also shifts the angle axis.
+        height_channel: append one more output channel, a per-pixel value from its own 1x1 head on
+            the last features (a G-CNN's after a group pool: an invariant scalar field, so it moves
+            with the scene like an image). EAM reads it as the grasp height
+            (``EAMConfig.height_source="learned"``).
 
-    Input (B, in_channels, H, W) float; output (B, 1 or num_angles, H, W) logits.
+    Input (B, in_channels, H, W) float (a G-CNN reads every input channel as a scalar field, e.g.
+    RGB and a depth channel); output (B, 1 or num_angles, H, W) logits, plus the height channel last.
     """
 
     def __init__(
@@ -140,6 +145,7 @@ class EAMBackbone(nn.Module):
         padding_mode: str = "zeros",
         num_angles: int | None = None,
         antialias: bool = False,
+        height_channel: bool = False,
     ) -> None:
         super().__init__()
         group = _parse_name(name)
@@ -217,11 +223,16 @@ class EAMBackbone(nn.Module):
             # Regular fields read as orientations (orientation.py): the angle axis turns with the scene.
             head = GroupConv(widths[0], orientation_fields(group, num_angles), group, 1, bias=True, basis=basis)
             self.head = nn.Sequential(head, OrientationPool(group, num_angles))
+        self.height_channel = height_channel
+        self.height_head: nn.Module | None = None
+        if height_channel:
+            height = nn.Conv2d(widths[0], 1, kernel_size=1)
+            self.height_head = height if group is None else nn.Sequential(GroupPool(group, group_pool), height)
         if group is None:
             # He init like the group convs (torch's default shrinks activations ~2.4x per layer), so
             # plain and G-CNN backbones start from comparable activation scales.
             for m in self.modules():
-                if isinstance(m, nn.Conv2d) and m is not head:
+                if isinstance(m, nn.Conv2d) and m is not head and m is not self.height_head:
                     nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="relu")
 
     # -- info -------------------------------------------------------------------------------
@@ -270,12 +281,15 @@ class EAMBackbone(nn.Module):
         for dec, skip in zip(self.decoders, reversed(skips), strict=True):
             # Concatenating two field-major regular tensors is again field-major regular.
             x = dec(torch.cat([self.up(x), skip], dim=1))
-        return self.head(x)
+        if self.height_head is None:
+            return self.head(x)
+        return torch.cat([self.head(x), self.height_head(x)], dim=1)
 
     @property
     def out_channels(self) -> int:
-        """1 (a scalar grasp map) or ``num_angles`` (one map per grasp angle, see :mod:`.orientation`)."""
-        return self.num_angles or 1
+        """1 (a scalar grasp map) or ``num_angles`` (one map per grasp angle, see :mod:`.orientation`),
+        plus 1 with ``height_channel``."""
+        return (self.num_angles or 1) + int(self.height_channel)
 
     @property
     def head_conv(self) -> nn.Module:
@@ -304,6 +318,15 @@ class EAMBackbone(nn.Module):
         nn.init.normal_(conv.weight, 0.0, weight_std)
         conv.bias.fill_(bias)
 
+    @torch.no_grad()
+    def init_height_head(self, bias: float, weight_std: float = 1e-3) -> None:
+        """Start the height channel flat at ``bias`` (like :meth:`init_head`); needs ``height_channel``."""
+        if self.height_head is None:
+            raise ValueError("this backbone has no height channel (height_channel=False)")
+        conv = self.height_head if isinstance(self.height_head, nn.Conv2d) else self.height_head[-1]
+        nn.init.normal_(conv.weight, 0.0, weight_std)
+        conv.bias.fill_(bias)
+
     # -- export -----------------------------------------------------------------------------
     def export(self) -> EAMBackbone:
         """An equivalent copy made of plain torch modules (expanded conv weights, repeated BN stats), in eval mode.
@@ -319,7 +342,8 @@ class EAMBackbone(nn.Module):
         return (
             f"name={self.name}, in_channels={self.in_channels}, base_width={self.base_width}, depth={self.depth}, "
             f"kernel_size={self.kernel_size}, padding_mode={self.padding_mode}, antialias={self.antialias}, "
-            f"channels={self.channels}, out_channels={self.out_channels}{', exported' if self.exported else ''}"
+            f"channels={self.channels}, out_channels={self.out_channels}, height_channel={self.height_channel}"
+            f"{', exported' if self.exported else ''}"
         )
 
 
@@ -327,7 +351,8 @@ def make_backbone(name: str, in_channels: int = 3, **kwargs: Any) -> EAMBackbone
     """Build a backbone by name: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``, ...).
 
     ``kwargs``: ``base_width``, ``depth`` (default 3), ``kernel_size`` (default 3), ``group_pool``,
-    ``upsample``, ``basis``, ``padding_mode``, ``antialias``, ``num_angles`` (see :class:`EAMBackbone`).
+    ``upsample``, ``basis``, ``padding_mode``, ``antialias``, ``num_angles``, ``height_channel`` (see
+    :class:`EAMBackbone`).
     """
     return EAMBackbone(name, in_channels=in_channels, **kwargs)
 

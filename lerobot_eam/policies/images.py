@@ -27,3 +27,19 @@ def unit_float_images(images: Tensor, key: str) -> Tensor:
             "image by 255 (LeRobot's preprocess_observation does this for env images)"
         )
     return images
+
+
+def metre_depth(depth: Tensor, key: str, max_m: float, unit_hint: str) -> Tensor:
+    """``depth`` checked as float heights above the table in metres, at most ``max_m``.
+
+    Raises ``ValueError`` naming ``key`` for integer dtypes, NaN / inf and values above ``max_m``
+    (``unit_hint`` says how to get metres: a dataset read in millimetres lands there).
+    """
+    if not depth.is_floating_point():
+        raise ValueError(f"{key} must be float heights above the table in metres, got dtype {depth.dtype}")
+    if not torch.isfinite(depth).all():
+        raise ValueError(f"{key} contains NaN or inf")
+    hi = float(depth.max()) if depth.numel() else 0.0
+    if hi > max_m:
+        raise ValueError(f"{key} reaches {hi:g}, above {max_m:g} m: {unit_hint}")
+    return depth

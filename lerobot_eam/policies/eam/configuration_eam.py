@@ -7,11 +7,14 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_eam.envs.configuration import (
     GENERATION_FILE,
+    HOME_DEPTH_KEY,
     HOME_IMAGE_KEY,
     GraspSchedule,
     PandaGraspConfig,
@@ -27,6 +30,13 @@ MAP_TYPES = ("gradient", "one_hot")
 LOSSES = ("l1_mse", "peak_l1_mse", "softmax_ce")
 REPLAN_MODES = ("once", "every_step")
 HEAD_INITS = ("prior", "default")
+# Depth in metres above the table: no point of a top view reaches this (the camera is 1.5 m up, the
+# tallest object 10 cm), while any object in millimetres (LeRobot's default unit) is >= 20.
+MAX_DEPTH_M = 1.0
+DEPTH_UNIT_HINT = (
+    "depth must be heights above the table in metres; LeRobotDataset returns depth in millimetres unless "
+    "depth_output_unit='m': train with --dataset.depth_output_unit=m (the configs/train_eam_*.json set it)"
+)
 LEGACY_LABEL_KEY = "grasp_target"
 
 
@@ -103,6 +113,18 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         schedule: the hover / descend / close / lift schedule (same as the expert's), in steps at
             :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS`; ``fps`` (the env's control rate,
             Hz) scales it.
+        use_depth: RGB-D input (issue H): the depth image ``depth_key`` (heights above the table
+            top, metres, (1, H, W) like the image) is a 4th input channel, a scalar field for the
+            G-CNNs (their equivariance holds exactly), and the grasp height is decoded at the
+            chosen pixel (``height_source``) instead of the fixed ``grasp_height_m``.
+        depth_key: the depth feature, default the home view's (``observation.images.top_home_depth``).
+        height_source: with ``use_depth``, how the grasp height is decoded at the chosen pixel
+            (:func:`lerobot_eam.maps.decode_height`): ``"depth"`` (default: the mid height of the
+            object top the depth image shows there, never below the table clearance: the expert's
+            own rule, nothing learned) or ``"learned"`` (an extra invariant output channel of the
+            backbone regressed to the label's height; RESULTS.md compares the two).
+        height_loss_weight: weight of the learned height channel's L1 loss (decimetres) beside the map
+            loss (``height_source="learned"``).
         overlay_dir: if set, every decode writes an overlay PNG (input, map, decoded target) there.
 
     At training start :meth:`validate_dataset` checks the settings shared with the env (workspace,
@@ -129,6 +151,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     num_angles: int = 8
     angle_target: str = "linear"
     grasp_yaw_period_deg: float | None = None
+    use_depth: bool = False
+    depth_key: str = HOME_DEPTH_KEY
+    height_source: str = "depth"
+    height_loss_weight: float = 1.0
 
     subpixel: bool = False
     replan: str = "once"
@@ -147,7 +173,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         from lerobot_eam.backbones import from_name
         from lerobot_eam.backbones.layers import PADDING_MODES
         from lerobot_eam.backbones.orientation import check_num_angles
-        from lerobot_eam.maps import ANGLE_TARGETS
+        from lerobot_eam.maps import ANGLE_TARGETS, HEIGHT_SOURCES
 
         if self.label_key == LEGACY_LABEL_KEY:
             # The dataset feature is dropped by LeRobot's batch converter; `action` holds the same x, y.
@@ -183,6 +209,15 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
                     f"policy.grasp_yaw_period_deg must be 180 / j for a whole j (180 for a rectangle, 90 for a cube) "
                     f"or null (from the dataset), got {self.grasp_yaw_period_deg!r}"
                 )
+        if self.height_source not in HEIGHT_SOURCES:
+            raise ValueError(f"policy.height_source must be one of {HEIGHT_SOURCES}, got {self.height_source!r}")
+        if self.height_source != "depth" and not self.use_depth:
+            raise ValueError(
+                f"policy.height_source={self.height_source!r} decodes the grasp height from an RGB-D input: set "
+                "--policy.use_depth=true (without depth the policy grasps at --policy.grasp_height_m)"
+            )
+        if not (self.height_loss_weight >= 0 and math.isfinite(self.height_loss_weight)):
+            raise ValueError(f"policy.height_loss_weight must be finite and >= 0, got {self.height_loss_weight!r}")
         if self.replan not in REPLAN_MODES:
             raise ValueError(f"policy.replan must be one of {REPLAN_MODES}, got {self.replan!r}")
         if self.depth < 1:
@@ -219,6 +254,19 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             )
         if h != w:
             raise ValueError(f"the action map must be square like the workspace image, got {h}x{w}")
+        if self.use_depth:
+            if self.depth_key not in images:
+                raise ValueError(
+                    f"policy.use_depth=true reads the depth image {self.depth_key!r}, but the input features have "
+                    f"none ({sorted(images)}): generate the dataset with `python -m datasets_gen --depth-camera ...`, "
+                    "or train with --policy.use_depth=false"
+                )
+            got_depth = tuple(images[self.depth_key].shape)
+            if got_depth != (1, h, w):
+                raise ValueError(
+                    f"{self.depth_key} must be a depth map of {self.image_key}'s size, (1, {h}, {w}), got shape "
+                    f"{got_depth}: record both with the same --image-size"
+                )
         action = self.output_features.get(ACTION) if self.output_features else None
         got = None if action is None else tuple(action.shape)
         if self.predict_yaw and got is not None and len(got) == 1 and got[0] < 4:
@@ -239,7 +287,8 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         ``dataset_meta`` is LeRobot's ``LeRobotDatasetMetadata`` (``.root``, ``.fps``). ``fps``
         must be the dataset's. The workspace rectangle, camera yaw, grasp height, image size and
         grasp yaw period (of its object; filled in here when ``grasp_yaw_period_deg`` is None)
-        must be those of the env config in the dataset's generation record
+        must be those of the env config in the dataset's generation record (the grasp height only
+        without ``use_depth``: a depth policy decodes it per episode)
         (:data:`~lerobot_eam.envs.configuration.GENERATION_FILE`): otherwise the policy would
         decode its maps into another scene than the images show. A dataset without that record
         (not made by ``datasets_gen``, or merged with ``lerobot-edit-dataset``) trains, with a
@@ -263,10 +312,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             period_deg = math.degrees(env.grasp_yaw_period_rad)
             if self.grasp_yaw_period_deg is None:
                 self.grasp_yaw_period_deg = period_deg  # saved with the config: evaluation has no dataset
-            shared = {**self.workspace_settings(), "grasp_height_m": self.grasp_height_m,
-                      "grasp_yaw_period_deg": self.grasp_yaw_period_deg}
-            recorded = {**env.workspace_settings(), "grasp_height_m": env.grasp_height_m,
-                        "grasp_yaw_period_deg": period_deg}
+            shared = {**self.workspace_settings(), "grasp_yaw_period_deg": self.grasp_yaw_period_deg}
+            recorded = {**env.workspace_settings(), "grasp_yaw_period_deg": period_deg}
+            if not self.use_depth:
+                shared["grasp_height_m"], recorded["grasp_height_m"] = self.grasp_height_m, env.grasp_height_m
             found += [
                 (f"policy.{k}", v, f"env {k}", recorded[k], k)
                 for k, v in shared.items()
@@ -274,6 +323,8 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             ]
             if env.image_size != self.image_size_px:
                 found.append((f"{self.image_key} size, px", self.image_size_px, "env.image_size", env.image_size, None))
+        if self.use_depth:
+            self._check_depth_stats(dataset_meta)
         if not found:
             return
         lines = [f"  {mine} = {a}, but the dataset's {theirs} = {b}" for mine, a, theirs, b, _ in found]
@@ -288,6 +339,16 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             + "\n".join(lines)
             + f"\n{fix}"
         )
+
+    def _check_depth_stats(self, dataset_meta) -> None:
+        # The statistics LeRobot rescales to the unit its dataset returns depth in: refuse millimetres
+        # before the first step, not with a batch error after the data loader has started.
+        stats = (getattr(dataset_meta, "stats", None) or {}).get(self.depth_key)
+        if stats is not None and "max" in stats and float(np.max(stats["max"])) > MAX_DEPTH_M:
+            raise ValueError(
+                f"{self.depth_key} reaches {float(np.max(stats['max'])):g} in the dataset's statistics as loaded: "
+                + DEPTH_UNIT_HINT
+            )
 
     # -- derived -------------------------------------------------------------------------------
     @property

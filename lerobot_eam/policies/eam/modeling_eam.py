@@ -15,17 +15,21 @@ from torch import Tensor, nn
 from lerobot_eam.backbones import make_backbone
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.maps import (
+    LEARNED_HEIGHT_UNIT_M,
     angle_scores,
     angle_weights,
     decode_grasp,
+    decode_height,
     decode_map,
     eam_loss,
+    height_loss,
     make_orientation_targets,
     make_target_maps,
+    peak_cells,
 )
-from lerobot_eam.policies.images import unit_float_images
+from lerobot_eam.policies.images import metre_depth, unit_float_images
 
-from .configuration_eam import EAMConfig
+from .configuration_eam import DEPTH_UNIT_HINT, MAX_DEPTH_M, EAMConfig
 
 logger = logging.getLogger(__name__)
 
@@ -34,6 +38,8 @@ logger = logging.getLogger(__name__)
 # grasp region across its short side (RESULTS.md, "Accuracy on sample sizes").
 NO_PEAK_DECODE_ERROR_MM = 20.0
 NO_PEAK_WINDOW_BATCHES = 50
+# The network reads depth in decimetres: the 2-10 cm objects are 0.2-1, the range of the RGB channels.
+DEPTH_INPUT_UNIT_M = 0.1
 
 
 def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = None, angle_target: str = "linear",
@@ -63,7 +69,9 @@ class EAMPolicy(PreTrainedPolicy):
     ``forward`` trains the map against the thesis' target map built from the grasp label (times
     an angle target over the map's angle bins with ``predict_yaw``); ``select_action`` decodes the
     map (once per episode by default) and emits the expert's hover / descend / close / lift
-    schedule to that grasp as absolute 5-D TCP actions, the decoded yaw in every one.
+    schedule to that grasp as absolute 5-D TCP actions, the decoded yaw in every one. With
+    ``use_depth`` the depth image is a 4th input channel and the grasp z is decoded at the chosen
+    pixel (``height_source``); without it z is the fixed ``grasp_height_m``.
 
     Example:
         lerobot-train --policy.type=eam --policy.backbone=C8 --dataset.repo_id=me/rect75 \\
@@ -80,9 +88,9 @@ class EAMPolicy(PreTrainedPolicy):
             config.validate_dataset(dataset_meta)
         self.config = config
         self.backbone = make_backbone(
-            config.backbone, in_channels=3, base_width=config.base_width, depth=config.depth, kernel_size=config.kernel_size,
-            padding_mode=config.padding_mode, antialias=config.antialias,
-            num_angles=config.num_angles if config.predict_yaw else None,
+            config.backbone, in_channels=3 + int(config.use_depth), base_width=config.base_width, depth=config.depth,
+            kernel_size=config.kernel_size, padding_mode=config.padding_mode, antialias=config.antialias,
+            num_angles=config.num_angles if config.predict_yaw else None, height_channel=self.learns_height,
         )
         self.workspace = config.workspace()
         if config.head_init == "prior":
@@ -90,6 +98,8 @@ class EAMPolicy(PreTrainedPolicy):
                 self.workspace, config.map_type, config.loss, config.num_angles if config.predict_yaw else None,
                 config.angle_target, config.grasp_yaw_period_rad,
             ))
+            if self.learns_height:  # start at the fixed height: the nominal object's grasp
+                self.backbone.init_height_head(bias=config.grasp_height_m / LEARNED_HEIGHT_UNIT_M)
         self.schedule = config.schedule.scaled_to_fps(config.fps)
         # The eval-time plain-conv copy of the backbone, in a dict so that nn.Module does not
         # register it: it must never enter state_dict() / parameters() (save_pretrained would write
@@ -100,6 +110,11 @@ class EAMPolicy(PreTrainedPolicy):
         # (and every save_freq), and that is where a training that learnt no peak is reported.
         self._recent_decode_errors_mm: deque[float] = deque(maxlen=NO_PEAK_WINDOW_BATCHES)
         self.reset()
+
+    @property
+    def learns_height(self) -> bool:
+        """Whether the backbone has the learned height channel (``use_depth`` and ``height_source="learned"``)."""
+        return self.config.use_depth and self.config.height_source == "learned"
 
     # -- LeRobot API -----------------------------------------------------------------------------
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
@@ -142,7 +157,7 @@ class EAMPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Call at the start of every episode: forgets the decoded grasp and restarts the schedule."""
         self._step = 0
-        self._grasp: Tensor | None = None  # (B, 3) [x, y, yaw], base frame, m and rad
+        self._grasp: Tensor | None = None  # (B, 4) [x, y, z, yaw], base frame, m and rad
         self.last_map: Tensor | None = None
 
     def train(self, mode: bool = True):
@@ -175,7 +190,8 @@ class EAMPolicy(PreTrainedPolicy):
         if label.ndim == 3:  # (B, T, D) if a delta window was requested
             label = label[:, 0]
         label_xy = label[..., :2]
-        logits = self.predict_map(self._image(batch))
+        depth = self._depth(batch)
+        logits, height = self.predict_outputs(self._image(batch), depth)
         cfg = self.config
         if cfg.predict_yaw:
             target, peak = make_orientation_targets(self.workspace, label_xy, label[..., 3], cfg.num_angles,
@@ -184,24 +200,38 @@ class EAMPolicy(PreTrainedPolicy):
         else:
             target = make_target_maps(self.workspace, label_xy, kind=cfg.map_type).to(logits)
             loss = eam_loss(logits, target, kind=cfg.loss)
+        # The schedule holds z at the grasp height while it descends and closes (below the hover height).
+        has_height = label[..., 2] < self.schedule.hover_height_m
+        if height is not None:
+            loss = loss + cfg.height_loss_weight * height_loss(height, self.workspace, label_xy, label[..., 2], has_height)
         with torch.no_grad():
-            grasp = self._decode_logits(logits.detach()).to(label)
+            grasp = self._decode_pose(logits.detach(), depth, None if height is None else height.detach()).to(label)
             err = torch.linalg.vector_norm(grasp[:, :2] - label_xy, dim=-1)
         decode_error_mm = float(err.mean() * 1000)
         if self.training:
             self._recent_decode_errors_mm.append(decode_error_mm)
         info = {"decode_error_mm": decode_error_mm, "within_1cm": float((err < 0.01).float().mean())}
         if cfg.predict_yaw:
-            info["yaw_error_deg"] = float(yaw_error_rad(grasp[:, 2], label[..., 3], cfg.grasp_yaw_period_rad).mean().rad2deg())
+            info["yaw_error_deg"] = float(yaw_error_rad(grasp[:, 3], label[..., 3], cfg.grasp_yaw_period_rad).mean().rad2deg())
+        if cfg.use_depth and bool(has_height.any()):
+            info["height_error_mm"] = float((grasp[:, 2] - label[..., 2]).abs()[has_height].mean() * 1000)
         return loss, info
 
-    def predict_map(self, images: Tensor) -> Tensor:
-        """(B, 3, H, W) images -> (B, K or 1, H, W) map logits (K = num_angles with predict_yaw); clear errors.
+    def predict_map(self, images: Tensor, depth_m: Tensor | None = None) -> Tensor:
+        """(B, 3, H, W) images (and with ``use_depth`` (B, 1, H, W) depth, m) -> (B, K or 1, H, W) map logits.
+
+        K = num_angles with predict_yaw; see :meth:`predict_outputs` for the inputs' checks.
+        """
+        return self.predict_outputs(images, depth_m)[0]
+
+    def predict_outputs(self, images: Tensor, depth_m: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
+        """The map logits (B, K or 1, H, W) and the learned height channel (B, 1, H, W) or None; clear errors.
 
         Images are float in [0, 1] (what LeRobot's dataset and ``preprocess_observation`` give), or
         uint8, converted by LeRobot's own rule ``/ 255``. Other integer dtypes and float values
         outside [0, 1] (e.g. a 0..255 float image) are rejected: scaled wrongly they would silently
-        give another grasp point.
+        give another grasp point. ``depth_m`` (``use_depth`` only, required then): heights above the
+        table top, metres, the image's size; a depth map in millimetres is rejected.
         """
         images = unit_float_images(images, self.config.image_key)
         if images.ndim == 3:
@@ -214,23 +244,69 @@ class EAMPolicy(PreTrainedPolicy):
                 f"{self.config.image_key} is {tuple(images.shape[-2:])} px but this policy was trained on {n}x{n} "
                 "images (the action map must match the workspace grid)"
             )
-        net = self.backbone if self.training else self.exported_backbone()
         weight = next(self.backbone.parameters())
-        return net(images.to(device=weight.device, dtype=weight.dtype))
+        images = images.to(device=weight.device, dtype=weight.dtype)
+        if self.config.use_depth:
+            depth_m = self._checked_depth(depth_m, images)
+            images = torch.cat([images, depth_m.to(images) / DEPTH_INPUT_UNIT_M], dim=1)
+        elif depth_m is not None:
+            raise ValueError("this policy was trained without depth (use_depth=false): pass no depth image")
+        net = self.backbone if self.training else self.exported_backbone()
+        out = net(images)
+        if self.learns_height:
+            return out[:, :-1], out[:, -1:]
+        return out, None
+
+    def _checked_depth(self, depth_m: Tensor | None, images: Tensor) -> Tensor:
+        key = self.config.depth_key
+        if depth_m is None:
+            raise ValueError(
+                f"this policy reads depth (use_depth=true) but got no {key!r}: evaluate with --env.depth_camera=true, "
+                "or train on a dataset made with `python -m datasets_gen --depth-camera`"
+            )
+        depth_m = metre_depth(depth_m, key, MAX_DEPTH_M, DEPTH_UNIT_HINT)
+        if depth_m.ndim == 3:
+            depth_m = depth_m.unsqueeze(0)
+        want = (images.shape[0], 1, *images.shape[-2:])
+        if tuple(depth_m.shape) != want:
+            raise ValueError(
+                f"{key} must be (B, 1, H, W) of the image's size {want}, got {tuple(depth_m.shape)}: render depth "
+                "with the RGB camera (--env.depth_camera=true at the policy's image size)"
+            )
+        return depth_m
 
     @torch.no_grad()
     def decode(self, batch: dict[str, Tensor]) -> Tensor:
-        """Grasps (B, 3) [x, y, yaw] in the base frame (m, rad) from the batch's top image.
+        """Grasps (B, 3) [x, y, yaw] in the base frame (m, rad) from the batch's top image (and depth).
 
-        Without ``predict_yaw`` the yaw is the fixed ``grasp_yaw_rad``.
+        Without ``predict_yaw`` the yaw is the fixed ``grasp_yaw_rad``. :meth:`decode_pose` adds z.
         """
-        images = self._image(batch)
-        logits = self.predict_map(images)
+        return self.decode_pose(batch)[:, [0, 1, 3]]
+
+    @torch.no_grad()
+    def decode_pose(self, batch: dict[str, Tensor]) -> Tensor:
+        """Grasps (B, 4) [x, y, z, yaw] in the base frame (m, rad): z above the table top.
+
+        z is decoded at the chosen pixel with ``use_depth`` (``height_source``), else ``grasp_height_m``.
+        """
+        images, depth = self._image(batch), self._depth(batch)
+        logits, height = self.predict_outputs(images, depth)
         self.last_map = logits
-        grasp = self._decode_logits(logits)
+        grasp = self._decode_pose(logits, depth, height)
         if self.config.overlay_dir:
             self._write_overlays(images, logits, grasp)
         return grasp.to(torch.float32)
+
+    def _decode_pose(self, logits: Tensor, depth_m: Tensor | None, height: Tensor | None) -> Tensor:
+        """(B, 4) [x, y, z, yaw], float64: the map's grasp and its height at the argmax pixel."""
+        grasp = self._decode_logits(logits)
+        if self.config.use_depth:
+            _, rows, cols = peak_cells(logits)
+            depth_m = None if depth_m is None else depth_m.reshape(grasp.shape[0], 1, *depth_m.shape[-2:])
+            z = decode_height(self.config.height_source, rows, cols, depth_m=depth_m, height_map=height).to(grasp)
+        else:
+            z = torch.full_like(grasp[:, 0], self.config.grasp_height_m)
+        return torch.cat([grasp[:, :2], z[:, None], grasp[:, 2:]], dim=1)
 
     def _decode_logits(self, logits: Tensor) -> Tensor:
         cfg = self.config
@@ -271,7 +347,7 @@ class EAMPolicy(PreTrainedPolicy):
                     "episode, before the first select_action of a new batch"
                 )
         if self._grasp is None or self.config.replan == "every_step":
-            self._grasp = self.decode(batch)
+            self._grasp = self.decode_pose(batch)
         return self._grasp
 
     def _image(self, batch: dict[str, Tensor]) -> Tensor:
@@ -283,10 +359,13 @@ class EAMPolicy(PreTrainedPolicy):
             )
         return batch[key]
 
+    def _depth(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """The batch's depth (metres) with ``use_depth``, else None; missing depth is reported by :meth:`predict_outputs`."""
+        return batch.get(self.config.depth_key) if self.config.use_depth else None
+
     def _actions_at(self, step: int, grasp: Tensor) -> Tensor:
         out = []
-        for x, y, yaw in grasp.cpu().numpy():
-            xyz_yaw = np.array([x, y, self.config.grasp_height_m, yaw], dtype=np.float32)
+        for xyz_yaw in grasp.cpu().numpy().astype(np.float32):
             out.append(schedule_action(self.schedule, step, xyz_yaw))
         return torch.from_numpy(np.stack(out)).to(grasp.device)
 
@@ -299,7 +378,7 @@ class EAMPolicy(PreTrainedPolicy):
                 return
             stem = out / f"overlay_{self._overlays_written:04d}"
             decoded = tuple(float(v) for v in grasp[b, :2])
-            yaw = float(grasp[b, 2]) if self.config.predict_yaw else None
+            yaw = float(grasp[b, 3]) if self.config.predict_yaw else None
             save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b].cpu(), self.workspace,
                              decoded_xy=decoded, decoded_yaw_rad=yaw)
             # The raw arrays, so a report can redraw the overlay with the true object from the env's log.
@@ -308,6 +387,7 @@ class EAMPolicy(PreTrainedPolicy):
                 image=images[b].cpu().numpy().astype(np.float16),
                 map=logits[b].cpu().numpy().astype(np.float32),
                 decoded_xy=np.asarray(decoded, dtype=np.float64),
+                decoded_z_m=np.float64(grasp[b, 2]),
                 **({} if yaw is None else {"decoded_yaw_rad": np.float64(yaw)}),
             )
             self._overlays_written += 1
