@@ -1,4 +1,4 @@
-"""The figures of an experiment report: rates per test, yaw-error distributions, map equivariance, cost.
+"""The figures of an experiment report: rates per test, yaw- and height-error distributions, map equivariance, cost.
 
 Every figure is saved through :func:`lerobot_eam.viz.save_figure` (headless backend).
 """
@@ -11,7 +11,11 @@ import matplotlib.pyplot as plt
 
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.tables import METRIC_LABELS, yaw_error_samples
+from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 from lerobot_eam.viz import save_figure
+
+# Issue H's goal for a depth policy: median |height error| at the close <= 5 mm.
+HEIGHT_ERROR_GOAL_MM = 5.0
 
 
 def plot_rates(cfg: ExperimentConfig, rows: list[dict], metric: str, path: Path) -> Path:
@@ -56,21 +60,40 @@ def plot_yaw_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> Path
     """Box plots of the per-episode yaw errors at the close (pooled over replicates), one panel per
     test, one box per (training data, model); top row the TCP's error, bottom row the commanded
     one; the dashed line is the test env's ``yaw_tolerance_deg``. None when no run carries yaw errors."""
-    samples = yaw_error_samples(cfg, runs)
+    rows = (("yaw_error_deg", "TCP yaw error deg"), ("cmd_yaw_error_deg", "commanded yaw error deg"))
+    return _plot_error_boxes(cfg, yaw_error_samples(cfg, runs), rows, path,
+                             lambda env: (env.yaw_tolerance_deg, f"tolerance {env.yaw_tolerance_deg:g} deg"),
+                             "yaw error at the close per episode (mod the grasp symmetry), all replicates")
+
+
+def plot_height_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> Path | None:
+    """Box plots of the per-episode height errors at the close, mm (|TCP z - the object's grasp height|
+    on top, the commanded z's below), laid out like :func:`plot_yaw_errors`; the dashed line is issue
+    H's 5 mm goal. None when no run carries height errors or no test varies the object's size."""
+    if not any(cfg.test_env(d.name, t.name).varies_object_size for d in cfg.datasets for t in cfg.tests):
+        return None
+    rows = (("height_error_mm", "TCP height error mm"), ("cmd_height_error_mm", "commanded height error mm"))
+    return _plot_error_boxes(cfg, yaw_error_samples(cfg, runs, HEIGHT_ERROR_KEYS), rows, path,
+                             lambda env: (HEIGHT_ERROR_GOAL_MM, f"{HEIGHT_ERROR_GOAL_MM:g} mm"),
+                             "height error at the close per episode, all replicates")
+
+
+def _plot_error_boxes(cfg: ExperimentConfig, samples: dict, rows: tuple, path: Path, reference, title: str) -> Path | None:
+    """Per-episode error boxes: one panel per (row key, test), one box per (training data, model);
+    ``reference(test_env) -> (value, label)`` is the dashed line."""
     if not samples:
         return None
     cells = [(d, m) for d in cfg.datasets for m in cfg.models]
-    rows = (("yaw_error_deg", "TCP yaw error deg"), ("cmd_yaw_error_deg", "commanded yaw error deg"))
     fig, axes = plt.subplots(2, len(cfg.tests), figsize=(max(2.8, 0.5 * len(cells) + 1.2) * len(cfg.tests) + 0.6, 5.6),
                              squeeze=False, sharey="row")
     for col, t in enumerate(cfg.tests):
-        tol = cfg.test_env(cfg.datasets[0].name, t.name).yaw_tolerance_deg
+        ref, ref_label = reference(cfg.test_env(cfg.datasets[0].name, t.name))
         for row, (key, ylabel) in enumerate(rows):
             ax = axes[row, col]
             data = [samples.get((d.name, m.name, t.name), {}).get(key, []) for d, m in cells]
             # An empty cell keeps its slot (a zero-width box is not drawn), so boxes line up with labels.
             ax.boxplot([v if v else [float("nan")] for v in data], widths=0.6, showfliers=True)
-            ax.axhline(tol, ls="--", color="red", lw=1, label=f"tolerance {tol:g} deg")
+            ax.axhline(ref, ls="--", color="red", lw=1, label=ref_label)
             ax.set_xticks(range(1, len(cells) + 1))
             ax.set_xticklabels([f"{d.display}\n{m.display}" if len(cfg.datasets) > 1 else m.display for d, m in cells],
                                fontsize=7, rotation=15)
@@ -81,7 +104,7 @@ def plot_yaw_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> Path
             if col == 0:
                 ax.set_ylabel(ylabel, fontsize=8)
     axes[0, -1].legend(fontsize=7)
-    fig.suptitle(f"{cfg.title}: yaw error at the close per episode (mod the grasp symmetry), all replicates", fontsize=8)
+    fig.suptitle(f"{cfg.title}: {title}", fontsize=8)
     return save_figure(fig, path, dpi=100)
 
 
@@ -136,4 +159,4 @@ def plot_cost(cfg: ExperimentConfig, rows: list[dict], timing: dict, path: Path)
     return save_figure(fig, path, dpi=100)
 
 
-__all__ = ["plot_cost", "plot_equivariance", "plot_rates", "plot_yaw_errors"]
+__all__ = ["plot_cost", "plot_equivariance", "plot_height_errors", "plot_rates", "plot_yaw_errors"]

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_rates, plot_yaw_errors
+from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_height_errors, plot_rates, plot_yaw_errors
 from lerobot_eam.experiments.store import read_json
 from lerobot_eam.experiments.tables import aggregate, aggregate_equivariance, load_runs, render_table
 from lerobot_eam.lerobot_cli import REPO_ROOT
@@ -40,6 +40,8 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
             plots.append(plot_rates(cfg, rows, "is_aimed", exp_dir / "aimed.png"))
         yaw_plot = plot_yaw_errors(cfg, runs, exp_dir / "yaw_errors.png")
         plots += [yaw_plot] if yaw_plot else []
+        height_plot = plot_height_errors(cfg, runs, exp_dir / "height_errors.png")
+        plots += [height_plot] if height_plot else []
     if eq_rows:
         plots.append(plot_equivariance(cfg, eq_rows, exp_dir / "equivariance.png"))
     if timing:

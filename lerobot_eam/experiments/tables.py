@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.lerobot_cli import EPISODE_LOG, YAW_ERROR_KEYS, env_fields, seeded_episodes
+from lerobot_eam.lerobot_cli import EPISODE_LOG, HEIGHT_ERROR_KEYS, YAW_ERROR_KEYS, env_fields, seeded_episodes
 
 logger = logging.getLogger(__name__)
 
@@ -25,6 +25,8 @@ METRIC_LABELS = {
     "grasp_err_mm": "grasp error mm (median TCP-to-object-centre at close)",
     "yaw_err_deg": "yaw error deg (median, TCP vs object at close)",
     "cmd_yaw_err_deg": "commanded yaw error deg (median, vs object at reset)",
+    "height_err_mm": "height error mm (median, TCP z vs the object's grasp height at close)",
+    "cmd_height_err_mm": "commanded height error mm (median)",
 }
 REUSED_NOTE = (
     "\\* at least one replicate's checkpoint came from the shared cache (trained by an earlier invocation or "
@@ -121,6 +123,8 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     # Medians per evaluation; evaluations from before the yaw errors were logged show a dash.
                     "yaw_err_deg": summarize(e.get("median_yaw_error_deg") for e in evals),
                     "cmd_yaw_err_deg": summarize(e.get("median_cmd_yaw_error_deg") for e in evals),
+                    "height_err_mm": summarize(e.get("median_height_error_mm") for e in evals),
+                    "cmd_height_err_mm": summarize(e.get("median_cmd_height_error_mm") for e in evals),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
                     "train_reused": any(r["model"].get("reused") for r in cell),
@@ -133,17 +137,19 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     return rows
 
 
-def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict]) -> dict[tuple[str, str, str], dict[str, list[float]]]:
-    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`),
-    pooled over replicates; episodes whose gripper never closed and runs from before the errors
-    were logged contribute nothing (a cell without any is left out)."""
+def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict],
+                      keys: tuple[str, ...] = YAW_ERROR_KEYS) -> dict[tuple[str, str, str], dict[str, list[float]]]:
+    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`; or
+    the episode-log errors ``keys``, e.g. :data:`HEIGHT_ERROR_KEYS`, mm), pooled over replicates;
+    episodes whose gripper never closed and runs from before the errors were logged contribute
+    nothing (a cell without any is left out)."""
     out = {}
     for d in cfg.datasets:
         for m in cfg.models:
             cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
             for t in cfg.tests if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
-                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in YAW_ERROR_KEYS}
+                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in keys}
                 if any(pooled.values()):
                     out[(d.name, m.name, t.name)] = pooled
     return out
@@ -206,9 +212,13 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         header += ["thesis %"] if has_thesis else []
         show_err = any(r["grasp_err_mm"]["n"] for r in rows)
         show_yaw = any(r["yaw_err_deg"]["n"] or r["cmd_yaw_err_deg"]["n"] for r in rows)
+        # Heights are logged for every evaluation since issue H; shown where the height varies.
+        show_height = any(r.get("height_err_mm", {}).get("n") for r in rows) and any(
+            cfg.test_env(r["dataset"], r["test"]).varies_object_size for r in rows)
         header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"]]
         header += [METRIC_LABELS["grasp_err_mm"]] if show_err else []
         header += [METRIC_LABELS["yaw_err_deg"], METRIC_LABELS["cmd_yaw_err_deg"]] if show_yaw else []
+        header += [METRIC_LABELS["height_err_mm"], METRIC_LABELS["cmd_height_err_mm"]] if show_height else []
         header += ["replicates x episodes"]
         header += ["train s / run"] if show_train else []
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -223,6 +233,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
             cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"])]
             cells += [fmt_stat(r["grasp_err_mm"])] if show_err else []
             cells += [fmt_stat(r["yaw_err_deg"]), fmt_stat(r["cmd_yaw_err_deg"])] if show_yaw else []
+            cells += [fmt_stat(r["height_err_mm"]), fmt_stat(r["cmd_height_err_mm"])] if show_height else []
             cells.append(reps_cell)
             if show_train:
                 cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
