@@ -3,9 +3,9 @@
     python benchmarks/bench_height_decoding.py CHECKPOINT [--episodes 50] [--seed 5000]
 
 ``CHECKPOINT`` is a ``pretrained_model/`` directory of an EAM policy trained with
-``--policy.use_depth=true --policy.height_source=learned``: its backbone has the learned height
-channel, and its map gives the pixel at which both decodings are read, so they are compared on
-the same pixels. On ``--episodes`` fresh env resets (seeds ``--seed`` + i, the checkpoint's own
+``--policy.use_depth=true``. With ``--policy.height_source=learned`` its backbone has the learned
+height channel, and its map gives the pixel at which both decodings are read, so they are compared
+on the same pixels; with the default ``depth`` source only the depth decoding is reported. On ``--episodes`` fresh env resets (seeds ``--seed`` + i, the checkpoint's own
 env: the generation record of its training dataset, read from ``train_config.json``) it prints,
 against the object's grasp height (``env.grasp_height_now()``, the expert's), the median and 90th
 percentile of |error| (mm) of
@@ -45,29 +45,32 @@ def main() -> None:
     args = ap.parse_args()
 
     policy = EAMPolicy.from_pretrained(args.checkpoint).eval()
-    if not policy.learns_height:
-        raise SystemExit(f"{args.checkpoint} has no learned height channel: train with --policy.height_source=learned")
+    if not policy.config.use_depth:
+        raise SystemExit(f"{args.checkpoint} reads no depth: train with --policy.use_depth=true")
     dataset_root = json.loads((args.checkpoint / "train_config.json").read_text())["dataset"]["root"]
     env_cfg = recorded_env_config(dataset_root)
     if env_cfg is None or not env_cfg.depth_camera:
         raise SystemExit(f"the training dataset {dataset_root} records no env with depth_camera")
     env = PandaGraspEnv(env_cfg.to_dict() | {"live_camera": False})
-    errors: dict[str, list[float]] = {"depth": [], "learned": []}
-    on_top = 0
+    errors: dict[str, list[float]] = {"depth": [], **({"learned": []} if policy.learns_height else {})}
+    on_top, xy_errors_mm = 0, []
     for i in tqdm(range(args.episodes), desc="episodes"):
-        obs, _ = env.reset(seed=args.seed + i)
+        obs, info = env.reset(seed=args.seed + i)
         image = torch.from_numpy(obs["pixels"][HOME_CAMERA]).permute(2, 0, 1)[None].float() / 255
         depth = torch.from_numpy(obs["depth"][HOME_DEPTH_CAMERA]).permute(2, 0, 1)[None]
         with torch.no_grad():
             logits, height = policy.predict_outputs(image, depth)
         _, rows, cols = peak_cells(logits)
         truth = env.grasp_height_now()
+        decoded_xy = policy.workspace.pixel_to_world(float(rows[0]), float(cols[0]))
+        xy_errors_mm.append(1000 * float(np.hypot(*(np.asarray(decoded_xy) - info["target_pose"][:2]))))
         on_top += int(float(depth[0, 0, rows[0], cols[0]]) > 0.01)
         for source in errors:
             z = float(decode_height(source, rows, cols, depth_m=depth, height_map=height)[0])
             errors[source].append(abs(z - truth) * 1000)
     print(f"{args.episodes} episodes, env {env_cfg.object} object_height={env_cfg.object_height} "
-          f"size_jitter={env_cfg.size_jitter}; peak pixel on the object's top in {on_top}")
+          f"size_jitter={env_cfg.size_jitter}; peak pixel on the object's top in {on_top}, "
+          f"its distance to the object's centre median {np.median(xy_errors_mm):.1f} mm")
     for source, errs in errors.items():
         e = np.asarray(errs)
         print(f"  {source:8s} |height error| median {np.median(e):.2f} mm, p90 {np.percentile(e, 90):.2f} mm, "

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.lerobot_cli import EPISODE_LOG, HEIGHT_ERROR_KEYS, YAW_ERROR_KEYS, env_fields, seeded_episodes
+from lerobot_eam.lerobot_cli import EPISODE_LOG, YAW_ERROR_KEYS, env_fields, seeded_episodes
 
 logger = logging.getLogger(__name__)
 
