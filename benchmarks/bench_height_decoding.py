@@ -15,7 +15,8 @@ percentile of |error| (mm) of
 * ``learned``: the backbone's height channel at the peak pixel,
 
 and how often the peak pixel lies on the object's top (depth above 1 cm: where the depth rule can
-be right at all).
+be right at all). The ``@centre`` rows read both at the object's centre pixel instead: the height
+decoding alone, as if the map were exact.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ def main() -> None:
     if env_cfg is None or not env_cfg.depth_camera:
         raise SystemExit(f"the training dataset {dataset_root} records no env with depth_camera")
     env = PandaGraspEnv(env_cfg.to_dict() | {"live_camera": False})
-    errors: dict[str, list[float]] = {"depth": [], **({"learned": []} if policy.learns_height else {})}
+    sources = ["depth", *(["learned"] if policy.learns_height else [])]
+    errors: dict[str, list[float]] = {f"{s}{at}": [] for at in ("", "@centre") for s in sources}
     on_top, xy_errors_mm = 0, []
     for i in tqdm(range(args.episodes), desc="episodes"):
         obs, info = env.reset(seed=args.seed + i)
@@ -65,15 +67,17 @@ def main() -> None:
         decoded_xy = policy.workspace.pixel_to_world(float(rows[0]), float(cols[0]))
         xy_errors_mm.append(1000 * float(np.hypot(*(np.asarray(decoded_xy) - info["target_pose"][:2]))))
         on_top += int(float(depth[0, 0, rows[0], cols[0]]) > 0.01)
-        for source in errors:
-            z = float(decode_height(source, rows, cols, depth_m=depth, height_map=height)[0])
-            errors[source].append(abs(z - truth) * 1000)
+        centre = [torch.as_tensor([v]) for v in policy.workspace.pixel_index(*info["target_pose"][:2])]
+        for source in sources:
+            for at, (r, c) in (("", (rows, cols)), ("@centre", centre)):
+                z = float(decode_height(source, r, c, depth_m=depth, height_map=height)[0])
+                errors[f"{source}{at}"].append(abs(z - truth) * 1000)
     print(f"{args.episodes} episodes, env {env_cfg.object} object_height={env_cfg.object_height} "
           f"size_jitter={env_cfg.size_jitter}; peak pixel on the object's top in {on_top}, "
           f"its distance to the object's centre median {np.median(xy_errors_mm):.1f} mm")
     for source, errs in errors.items():
         e = np.asarray(errs)
-        print(f"  {source:8s} |height error| median {np.median(e):.2f} mm, p90 {np.percentile(e, 90):.2f} mm, "
+        print(f"  {source:15s} |height error| median {np.median(e):.2f} mm, p90 {np.percentile(e, 90):.2f} mm, "
               f"max {e.max():.2f} mm, <= 5 mm in {int((e <= 5).sum())}/{len(e)}")
 
 
