@@ -32,15 +32,21 @@ POLICY_TYPES = sorted(
 )
 
 
-def _grasp_dataset(root) -> None:
-    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, env=PandaGraspConfig(object=OBJECT)), progress=False)
+def _grasp_dataset(root, **env) -> None:
+    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, env=PandaGraspConfig(object=OBJECT, **env)),
+             progress=False)
 
 
 # Per policy type: (dataset repo id, how to build it at a root, the env kwargs its evaluation needs).
 TRAINING_DATA = {
     "eam": (REPO, _grasp_dataset, {"object": OBJECT}),
     "cnn_lstm": (VELOCITY_REPO, lambda root: make_velocity_dataset(root, VELOCITY_REPO), {"object": "cube", "wrist_camera": True}),
+    # RGB-D with the learned height channel (issue H): objects of random height, depth recorded.
+    "eam_depth": (REPO, lambda root: _grasp_dataset(root, object_height="random", depth_camera=True),
+                  {"object": OBJECT, "object_height": "random", "depth_camera": True}),
 }
+# Cases beyond one per policy type: (policy type, its --policy.* values).
+POLICY_CASES = {"eam_depth": ("eam", {"use_depth": True, "height_source": "learned"})}
 
 
 @pytest.fixture(scope="module")
@@ -61,9 +67,10 @@ def datasets(tmp_path_factory):
 
 def _train_config(policy_name: str, datasets) -> TrainPipelineConfig:
     repo_id, _, env_kwargs = TRAINING_DATA[policy_name]
+    policy_type, policy_kwargs = POLICY_CASES.get(policy_name, (policy_name, {}))
     cfg = TrainPipelineConfig(
-        dataset=DatasetConfig(repo_id=repo_id, root=str(datasets(policy_name))),
-        policy=make_policy_config(policy_name, push_to_hub=False, device="cpu"),
+        dataset=DatasetConfig(repo_id=repo_id, root=str(datasets(policy_name)), depth_output_unit="m"),
+        policy=make_policy_config(policy_type, push_to_hub=False, device="cpu", **policy_kwargs),
         env=make_env_config("eam_panda", **env_kwargs),
     )
     cfg.validate()
@@ -142,7 +149,7 @@ def test_policy_follows_lerobots_protocol(policy_name, datasets, tmp_path):
         close_envs(envs)
 
 
-@pytest.mark.parametrize("policy_name", POLICY_TYPES)
+@pytest.mark.parametrize("policy_name", [*POLICY_TYPES, *POLICY_CASES])
 def test_save_and_reload_is_bit_identical_at_every_point_of_the_policys_life(policy_name, datasets, tmp_path):
     cfg = _train_config(policy_name, datasets)
     dataset = make_dataset(cfg)
