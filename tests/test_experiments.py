@@ -13,6 +13,7 @@ from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
 from lerobot_eam.experiments.tables import METRIC_LABELS, grasp_error_mm, load_runs, summarize, yaw_error_samples
+from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO_ROOT / "configs" / "experiments").glob("*.json"))
@@ -341,6 +342,34 @@ def test_runs_with_and_without_yaw_errors_aggregate_and_only_the_measured_ones_a
     out = write_report(cfg, exp)
     assert out["rows"][0]["yaw_err_deg"]["n"] == 0 and METRIC_LABELS["yaw_err_deg"] not in (exp / "table.md").read_text()
     assert not (exp / "yaw_errors.png").exists()
+
+
+def test_height_errors_of_objects_of_varied_height_get_columns_and_a_plot(tmp_path):
+    """Issue H: where a test env varies the object's height, the table shows the median height errors
+    and the report plots every episode's; a fixed-size test shows neither."""
+    data = tiny_config("height")
+    data["datasets"][0]["env"] = {**RECT, "object_height": "random", "size_jitter": 0.3, "depth_camera": True}
+    cfg = parse_config(data)
+    exp = tmp_path / "height"
+    (exp / "runs").mkdir(parents=True)
+    run = _synthetic_run(0, 90.0, 80.0, 100.0)
+    run["tests"]["vertical"].update({"height_error_mm": [0.1, 0.3, None], "cmd_height_error_mm": [0.05, 0.07, None],
+                                     "median_height_error_mm": 0.2, "median_cmd_height_error_mm": 0.06})
+    (exp / "runs" / f"{run['run_id']}.json").write_text(json.dumps(run))
+    out = write_report(cfg, exp)
+    assert out["rows"][0]["height_err_mm"]["mean"] == 0.2
+    table = (exp / "table.md").read_text()
+    assert METRIC_LABELS["height_err_mm"] in table and "| 0.2 | 0.1 |" in table  # 0.06 at one digit
+    assert exp / "height_errors.png" in out["plots"] and (exp / "height_errors.png").read_bytes()[:4] == b"\x89PNG"
+    assert yaw_error_samples(cfg, load_runs(exp), HEIGHT_ERROR_KEYS) == {
+        ("rect2", "unet", "vertical"): {"height_error_mm": [0.1, 0.3], "cmd_height_error_mm": [0.05, 0.07]}}
+
+    fixed = parse_config(tiny_config("fixed"))
+    (tmp_path / "fixed" / "runs").mkdir(parents=True)
+    (tmp_path / "fixed" / "runs" / f"{run['run_id']}.json").write_text(json.dumps(run))
+    out = write_report(fixed, tmp_path / "fixed")
+    assert METRIC_LABELS["height_err_mm"] not in (tmp_path / "fixed" / "table.md").read_text()
+    assert not (tmp_path / "fixed" / "height_errors.png").exists()
 
 
 def test_summarize_ignores_unmeasured_values():
