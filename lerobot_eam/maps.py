@@ -30,6 +30,12 @@ object's grasp symmetry (a rectangle repeats every pi, a cube every pi / 2). Dec
 :func:`decode_pixel` and the angle by the centroid of the peak bin and its two circular
 neighbours, which recovers the label's angle exactly from a ``"linear"`` target.
 
+Grasp height (issue H): a depth policy decodes the height at the map's argmax pixel
+(:func:`peak_cells`, the pixel :func:`decode_map` / :func:`decode_grasp` decode): from the depth
+image, heights above the table top in metres (:func:`grasp_height_from_top`: the mid height of the
+top seen there, the expert's rule), or from a learned height channel (:func:`height_loss` trains it
+at the label's pixel, in :data:`LEARNED_HEIGHT_UNIT_M`); :func:`decode_height` does either.
+
 Camera yaw: with ``camera_yaw_rad = theta`` the camera (and a map predicted from its image) shows
 the yaw-0 map rotated by ``-theta`` as displayed, i.e. clockwise for positive ``theta``: for
 ``theta = pi / 2`` the map is ``torch.rot90(map_yaw0, k=-1, dims=(-2, -1))`` (tested). Decoding with
