@@ -44,3 +44,8 @@ def test_a_bad_env_value_in_lerobot_eval_ends_with_its_message():
 def test_the_lerobot_env_config_raises_the_error_type_the_cli_reports(kwargs, match):
     with pytest.raises(InvalidConfigError, match=match):
         EamPandaEnvConfig(**kwargs)
+
+
+def test_a_height_decoding_without_depth_ends_lerobot_train_with_its_fix():
+    lines = _fail("lerobot-train", "--policy.type=eam", "--policy.height_source=learned", "--dataset.repo_id=x/y")
+    assert "policy.height_source='learned' decodes the grasp height from an RGB-D input: set --policy.use_depth=true" in lines[-1]
