@@ -12,7 +12,7 @@ from pathlib import Path
 
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.curves import curve_summary, plot_loss_curves, render_loss_table
-from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_rates, plot_yaw_errors
+from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_height_errors, plot_rates, plot_yaw_errors
 from lerobot_eam.experiments.store import read_json
 from lerobot_eam.experiments.tables import aggregate, aggregate_equivariance, load_runs, render_table
 from lerobot_eam.lerobot_cli import REPO_ROOT
@@ -45,6 +45,8 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
             plots.append(plot_rates(cfg, rows, "is_aimed", exp_dir / "aimed.png"))
         yaw_plot = plot_yaw_errors(cfg, runs, exp_dir / "yaw_errors.png")
         plots += [yaw_plot] if yaw_plot else []
+        height_plot = plot_height_errors(cfg, runs, exp_dir / "height_errors.png")
+        plots += [height_plot] if height_plot else []
     if any(m.policy == "cnn_lstm" for m in cfg.models):
         for metric in ("is_thesis_success", "stopping_accuracy"):
             if any(r[metric]["n"] for r in rows):

@@ -29,6 +29,8 @@ METRIC_LABELS = {
     "yaw_err_deg": "yaw error deg (median, TCP vs object at close)",
     "cmd_yaw_err_deg": "commanded yaw error deg (median, vs object at reset)",
     "latency_ms": "select_action ms (median call, per run)",
+    "height_err_mm": "height error mm (median, TCP z vs the object's grasp height at close)",
+    "cmd_height_err_mm": "commanded height error mm (median)",
 }
 THESIS_REPLICATES = 4  # thesis 8.1 / ch. 6: four instances of each model
 REUSED_NOTE = (
@@ -130,6 +132,8 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "stopping_accuracy": summarize(None if e.get("stopping_accuracy") is None else 100.0 * e["stopping_accuracy"]
                                                    for e in evals),
                     "latency_ms": summarize(((r.get("analysis") or {}).get("latency") or {}).get("median_call_ms") for r in cell),
+                    "height_err_mm": summarize(e.get("median_height_error_mm") for e in evals),
+                    "cmd_height_err_mm": summarize(e.get("median_cmd_height_error_mm") for e in evals),
                     "episodes": [e["n"] for e in evals],
                     "train_s": summarize(r["model"].get("train_s") for r in cell),
                     "train_reused": any(r["model"].get("reused") for r in cell),
@@ -141,17 +145,19 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     return rows
 
 
-def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict]) -> dict[tuple[str, str, str], dict[str, list[float]]]:
-    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`),
-    pooled over replicates; episodes whose gripper never closed and runs from before the errors
-    were logged contribute nothing (a cell without any is left out)."""
+def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict],
+                      keys: tuple[str, ...] = YAW_ERROR_KEYS) -> dict[tuple[str, str, str], dict[str, list[float]]]:
+    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`; or
+    the episode-log errors ``keys``, e.g. :data:`HEIGHT_ERROR_KEYS`, mm), pooled over replicates;
+    episodes whose gripper never closed and runs from before the errors were logged contribute
+    nothing (a cell without any is left out)."""
     out = {}
     for d in cfg.datasets:
         for m in cfg.models:
             cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
             for t in cfg.tests_for(d.name) if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
-                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in YAW_ERROR_KEYS}
+                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in keys}
                 if any(pooled.values()):
                     out[(d.name, m.name, t.name)] = pooled
     return out
@@ -221,9 +227,13 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         ch6_ref = {k: any(r[f"thesis_{k}"] is not None for r in rows) for k in ch6}
         for k in ch6:
             header += [METRIC_LABELS[k]] + (["thesis %"] if ch6_ref[k] else [])
+        # Heights are logged for every evaluation since issue H; shown where the height varies.
+        show_height = any(r.get("height_err_mm", {}).get("n") for r in rows) and any(
+            cfg.test_env(r["dataset"], r["test"]).varies_object_size for r in rows)
         header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"]]
         header += [METRIC_LABELS["grasp_err_mm"]] if show_err else []
         header += [METRIC_LABELS["yaw_err_deg"], METRIC_LABELS["cmd_yaw_err_deg"]] if show_yaw else []
+        header += [METRIC_LABELS["height_err_mm"], METRIC_LABELS["cmd_height_err_mm"]] if show_height else []
         header += ["replicates x episodes"]
         header += ["train s / run"] if show_train else []
         show_latency = any(r["latency_ms"]["n"] for r in rows)
@@ -242,6 +252,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
             cells += [fmt_stat(r["is_aimed"]), fmt_stat(r["is_success"])]
             cells += [fmt_stat(r["grasp_err_mm"])] if show_err else []
             cells += [fmt_stat(r["yaw_err_deg"]), fmt_stat(r["cmd_yaw_err_deg"])] if show_yaw else []
+            cells += [fmt_stat(r["height_err_mm"]), fmt_stat(r["cmd_height_err_mm"])] if show_height else []
             cells.append(reps_cell)
             if show_train:
                 cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
