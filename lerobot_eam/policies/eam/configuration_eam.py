@@ -66,10 +66,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border;
             ``"reflect"`` hides it on the uniform table. RESULTS.md, "Translation test", compares
             the two.
-        antialias: low-pass the backbone's resolution changes and ReLUs (blur pooling; see
-            :class:`lerobot_eam.backbones.EAMBackbone`): a much smaller 45-degree equivariance
-            error for C8, at a multiple of the compute. Off by default (RESULTS.md, "Backbones:
-            equivariance at init").
+        antialias: the anti-aliased backbone (blur pooling, low-passed up-sampling, SiLU instead of
+            ReLU, low-passed coarse-level activations; see :class:`lerobot_eam.backbones.EAMBackbone`):
+            a much smaller 45-degree equivariance error for C8 and C16. Off by default until an
+            experiment shows it pays off in grasps (RESULTS.md, "Backbones: equivariance at init").
         head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
             near-zero weights and the bias ``logit(mean target value)``, so training begins at the
             loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
