@@ -23,6 +23,14 @@ of 75 rectangles, i.e. a dataset generated with ``--num-locations 75 --object re
     python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss l1_mse
     python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss peak_l1_mse
 
+The rotation_grasp_vertical C8 training (75 vertical rectangles, seed 0) that learnt no peak, and
+the same initialisation with another data order or a larger head init::
+
+    python -m datasets_gen --repo-id t/v75 --root outputs/v75 --num-locations 75 --object rect --seed 0
+    python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse
+    python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse --sampler-seed 1001
+    python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse --head-std 0.01
+
 Translation test (trained on the lower 20 % strip, tested on the whole workspace; fixed yaw)::
 
     python -m datasets_gen --repo-id t/l20 --root outputs/l20 --object cube --region lower20 --num-locations 75 --seed 0
@@ -97,6 +105,10 @@ def main() -> None:
                     help="--no-predict-yaw: the thesis' fixed-yaw head (one map), as the translation test trains")
     ap.add_argument("--antialias", action=argparse.BooleanOptionalAction, default=False,
                     help="--policy.antialias: the anti-aliased backbone (blur pooling, SiLU, low-passes)")
+    ap.add_argument("--sampler-seed", type=int,
+                    help="shuffle the episodes with this seed instead of --seed (same init, another data order)")
+    ap.add_argument("--head-std", type=float,
+                    help="re-initialise the head's weights with this std (the prior bias kept; default 1e-3)")
     ap.add_argument("--save-maps", help="write the test (else training) home images, labels, decoded grasps and "
                                         "sigmoid maps to this .npz, for inspection")
     args = ap.parse_args()
@@ -110,12 +122,14 @@ def main() -> None:
     cfg = EAMConfig(device="cpu", backbone=args.backbone, loss=args.loss, push_to_hub=False, depth=args.depth,
                     padding_mode=modes[0], predict_yaw=args.predict_yaw, antialias=args.antialias)
     policy = make_policy(cfg=cfg, ds_meta=ds.meta)
+    if args.head_std is not None:
+        policy.backbone.init_head(bias=float(policy.backbone.head_conv.bias.detach().flatten()[0]), weight_std=args.head_std)
     if len(modes) > 1:
         set_level_padding(policy.backbone, modes)
     preset = cfg.get_optimizer_preset()
     opt = preset.build(policy.get_optim_params())
     sampler = EpisodeAwareSampler(eps["dataset_from_index"], eps["dataset_to_index"], episode_indices_to_use=ds.episodes,
-                                  shuffle=True, seed=args.seed, absolute_to_relative_idx=ds.absolute_to_relative_idx)
+                                  shuffle=True, seed=args.seed if args.sampler_seed is None else args.sampler_seed, absolute_to_relative_idx=ds.absolute_to_relative_idx)
 
     def batches():
         while True:
@@ -155,7 +169,8 @@ def main() -> None:
 
     record = {"machine": platform.node(), "backbone": args.backbone, "loss": args.loss, "seed": args.seed,
               "steps": args.steps, "padding_mode": args.padding_mode, "depth": args.depth,
-              "predict_yaw": args.predict_yaw, "antialias": args.antialias, **decode_errors(images, actions, "")}
+              "predict_yaw": args.predict_yaw, "antialias": args.antialias,
+              "sampler_seed": args.sampler_seed, "head_std": args.head_std, **decode_errors(images, actions, "")}
     if args.test_root:
         _, _, test_images, test_actions = home_images(args.test_root)
         record.update(decode_errors(test_images, test_actions, "test_"))
