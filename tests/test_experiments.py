@@ -224,6 +224,25 @@ def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, t
     assert "Incomplete" not in text  # both planned runs finished
 
 
+def test_published_records_let_a_fresh_clone_skip_the_published_runs_and_report_them_alike(tiny_run, tmp_path):
+    cfg_path, out, _ = tiny_run
+    md, docs = tmp_path / "RESULTS.md", tmp_path / "docs" / "results"
+    assert main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(docs)]) == 0
+    published = docs / "tiny" / "records"
+    assert sorted(p.name for p in (published / "runs").glob("*.json")) == ["rect2__unet__r0.json", "rect2__unet__r1.json"]
+    assert (published / "manifest.json").exists()
+
+    fresh = tmp_path / "fresh_clone_results"  # a new machine: no datasets, checkpoints or records
+    assert main(["run", str(cfg_path), "--out", str(fresh), "--docs", str(docs), "--no-progress"]) == 0
+    assert not (fresh / "_shared" / "train").exists()  # nothing trained again
+    # The grasp error comes from the record, not from the evaluation logs of the old cache.
+    assert (fresh / "tiny" / "table.md").read_text() == (out / "tiny" / "table.md").read_text()
+    md2 = tmp_path / "RESULTS2.md"
+    assert main(["publish", str(cfg_path), "--out", str(fresh), "--results-md", str(md2), "--docs", str(docs)]) == 0
+    rows = [[line for line in f.read_text().splitlines() if line.startswith("|")] for f in (md, md2)]
+    assert "Incomplete" not in md2.read_text() and rows[0] == rows[1] and len(rows[0]) >= 3
+
+
 def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(tmp_path, capsys):
     cfg_path = tmp_path / "tiny.json"
     cfg_path.write_text(json.dumps(tiny_config()))
@@ -232,6 +251,8 @@ def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(
     assert "--replicates must be in [1, 2]" in capsys.readouterr().err
     assert main(["run", str(cfg_path), "--datasets", "rect9", "--out", str(out)]) == 2
     assert "has datasets rect2" in capsys.readouterr().err
+    assert main(["run", str(cfg_path), "--models", "C9", "--out", str(out)]) == 2
+    assert "has models unet" in capsys.readouterr().err
     assert main(["run", str(cfg_path), "--replicates", "1", "--datasets", "rect2", "--out", str(out), "--no-progress"]) == 0
     assert [p.name for p in (out / "tiny" / "runs").glob("*.json")] == ["rect2__unet__r0.json"]
     assert main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(tmp_path / "d")]) == 0

@@ -249,6 +249,14 @@ def test_bad_config_values_raise(kwargs, match):
         make_config(**kwargs)
 
 
+@pytest.mark.parametrize("backbone,expected", [("unet", False), ("C4", False), ("D4", False), ("C8", True), ("C16", True)])
+def test_antialiasing_is_on_by_default_exactly_for_groups_with_off_grid_rotations(backbone, expected):
+    # The saved config holds the resolved value, so a checkpoint reloads with the network it trained.
+    cfg = make_config(backbone=backbone)
+    assert cfg.antialias is expected
+    assert make_config(backbone=backbone, antialias=not expected).antialias is (not expected)
+
+
 def test_configs_saved_with_the_old_label_key_read_the_label_from_action():
     assert make_config(label_key="grasp_target").label_key == "action"
 

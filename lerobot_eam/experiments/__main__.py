@@ -6,6 +6,10 @@
     python -m lerobot_eam.experiments report sample_sizes [--quick]      # re-aggregate run JSONs, run nothing
     python -m lerobot_eam.experiments publish sample_sizes               # its section (and plots) into RESULTS.md
 
+``publish`` also copies the run records (to be committed) to ``docs/results/<name>/records/``;
+``run`` / ``report`` / ``publish`` restore from there what ``--out`` lacks, so an experiment run in
+pieces on fresh clones resumes where the last published piece stopped (:mod:`.archive`).
+
 Exit status: 0 when every run finished, 1 when some failed (their JSONs are missing, so a re-run
 retries them), 2 for a bad config.
 """
@@ -22,6 +26,7 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from lerobot_eam.experiments import ConfigError, ExperimentConfig, load_config  # noqa: E402
+from lerobot_eam.experiments.archive import DOCS_RESULTS, restore_records  # noqa: E402
 from lerobot_eam.experiments.plan import ExperimentPaths, is_finished, plan_units  # noqa: E402
 from lerobot_eam.lerobot_cli import REPO_ROOT, log_package_to  # noqa: E402
 
@@ -56,20 +61,25 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--jobs", type=int, default=1, help="parallel processes for datasets and runs (OMP threads = cores / jobs)")
     run.add_argument("--out", default="results", help="results root (default: results)")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.add_argument("--docs", default=str(DOCS_RESULTS),
+                     help="published records to resume from: runs published there are not run again (default: docs/results)")
     run.add_argument("--replicates", type=int, default=None,
                      help="run only the first K replicates of every cell (a partial run: `publish` marks it incomplete; "
                           "a later full run skips what this one finished)")
     run.add_argument("--datasets", default=None,
                      help="comma-separated dataset names: run only their cells (a partial run, like --replicates)")
+    run.add_argument("--models", default=None,
+                     help="comma-separated model names: run only their cells (a partial run, like --replicates)")
     rep = sub.add_parser("report", help="re-aggregate existing run JSONs into table.md, plots and results_section.md")
     rep.add_argument("config")
     rep.add_argument("--quick", action="store_true")
     rep.add_argument("--out", default="results")
+    rep.add_argument("--docs", default=str(DOCS_RESULTS), help="published records to re-report with (default: docs/results)")
     pub = sub.add_parser("publish", help="re-aggregate, copy the plots to docs/results/<name>/ and put the section into RESULTS.md")
     pub.add_argument("config")
     pub.add_argument("--out", default="results")
     pub.add_argument("--results-md", default=str(REPO_ROOT / "RESULTS.md"))
-    pub.add_argument("--docs", default=str(REPO_ROOT / "docs" / "results"))
+    pub.add_argument("--docs", default=str(DOCS_RESULTS), help="plots and run records go to <docs>/<name>/ (default: docs/results)")
     lst = sub.add_parser("list", help="the experiment configs and how many of their runs are finished")
     lst.add_argument("--out", default="results")
     args = ap.parse_args(argv)
@@ -86,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "report":
         from lerobot_eam.experiments.report import write_report
 
-        out = write_report(cfg, Path(args.out).resolve() / cfg.results_name)
+        exp_dir = Path(args.out).resolve() / cfg.results_name
+        restore_records(cfg, exp_dir, args.docs)
+        out = write_report(cfg, exp_dir)
         print(f"[experiments] {cfg.results_name}: {out['runs']} run JSON(s) -> {out['table']}, {out['section']}")
         print(out["table"].read_text())
         return 0
@@ -122,10 +134,21 @@ def main(argv: list[str] | None = None) -> int:
         cfg = dataclasses.replace(cfg, datasets=[d for d in cfg.datasets if d.name in wanted],
                                   thesis=[t for t in cfg.thesis if t.dataset in wanted],
                                   quick=dataclasses.replace(cfg.quick, datasets=quick_sets))
+    if args.models is not None:
+        wanted = [n for n in args.models.split(",") if n]
+        known = [m.name for m in cfg.models]
+        if [n for n in wanted if n not in known] or not wanted:
+            print(f"error: --models {args.models!r}: {cfg.name} has models {', '.join(known)}", file=sys.stderr)
+            return 2
+        quick_models = [n for n in (cfg.quick.models or []) if n in wanted] or None
+        cfg = dataclasses.replace(cfg, models=[m for m in cfg.models if m.name in wanted],
+                                  thesis=[t for t in cfg.thesis if t.model in wanted],
+                                  quick=dataclasses.replace(cfg.quick, models=quick_models))
     from lerobot_eam.experiments.runner import run_experiment
 
     command = "python -m lerobot_eam.experiments " + shlex.join(argv)
-    summary = run_experiment(cfg, out=args.out, jobs=args.jobs, command=command, progress=not args.no_progress)
+    summary = run_experiment(cfg, out=args.out, jobs=args.jobs, command=command, progress=not args.no_progress,
+                             docs_root=args.docs)
     ran, skipped, failed = len(summary.ran), len(summary.skipped), len(summary.failed)
     print(f"[experiments] {cfg.results_name}: {ran + skipped + failed} runs, {ran + failed} to run, {skipped} finished "
           f"(skipped); ran {ran}, skipped {skipped}, failed {failed} in {summary.wall_s:.0f} s -> {summary.exp_dir / 'table.md'}")

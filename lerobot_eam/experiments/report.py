@@ -10,6 +10,7 @@ import shutil
 import time
 from pathlib import Path
 
+from lerobot_eam.experiments.archive import archive_records, restore_records
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.curves import curve_summary, plot_loss_curves, render_loss_table
 from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_height_errors, plot_rates, plot_yaw_errors
@@ -79,14 +80,18 @@ def _loss_curves(cfg: ExperimentConfig, runs: list[dict]) -> list[tuple[str, lis
 def publish(cfg: ExperimentConfig, exp_dir: str | Path, results_md: str | Path, docs_dir: str | Path,
             planned_runs: int) -> Path:
     """Put ``cfg``'s report into ``results_md`` (RESULTS.md): its plots and map grids are copied to
-    ``docs_dir/<name>/`` (``results/`` is not committed) and its section replaces the text between
+    ``docs_dir/<name>/`` (``results/`` is not committed), its run records to
+    ``docs_dir/<name>/records/`` (:mod:`.archive`: a fresh clone resumes and re-reports from them,
+    restored here first), and its section replaces the text between
     ``<!-- experiment:<name> -->`` and ``<!-- /experiment:<name> -->``, or is appended.
 
     Refuses ``--quick`` results (smoke runs are not results) and an experiment with no finished run.
     """
     if cfg.quick_mode:
         raise ValueError(f"{cfg.results_name}: quick results are smoke runs, not results; publish the full experiment")
-    exp_dir, results_md, docs_dir = Path(exp_dir), Path(results_md), Path(docs_dir) / cfg.name
+    docs_root = Path(docs_dir)
+    exp_dir, results_md, docs_dir = Path(exp_dir), Path(results_md), docs_root / cfg.name
+    restore_records(cfg, exp_dir, docs_root)
     out = write_report(cfg, exp_dir)
     if not out["runs"]:
         raise ValueError(f"{exp_dir}: no finished run to publish (run `python -m lerobot_eam.experiments run {cfg.name}` first)")
@@ -99,6 +104,7 @@ def publish(cfg: ExperimentConfig, exp_dir: str | Path, results_md: str | Path, 
         shutil.copy2(src, dst)
         copies.append(dst)
     plots, maps = copies[: len(out["plots"])], copies[len(out["plots"]):]
+    archive_records(cfg, exp_dir, docs_root)
     status = ("" if out["runs"] >= planned_runs else
               f"**Incomplete: {out['runs']} of {planned_runs} runs finished**; missing cells show as dashes and "
               "spreads cover the finished replicates only.\n\n")

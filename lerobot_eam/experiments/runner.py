@@ -21,6 +21,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_eam.experiments.analysis import checkpoint_equivariance, run_post_analyses, time_policies
+from lerobot_eam.experiments.archive import DOCS_RESULTS, restore_records
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.plan import (
     SCENE_SEED,
@@ -132,16 +133,21 @@ def _pool(jobs: int) -> ProcessPoolExecutor:
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path | ExperimentPaths = "results", jobs: int = 1,
-                   command: str | None = None, progress: bool = True) -> RunSummary:
+                   command: str | None = None, progress: bool = True,
+                   docs_root: str | Path | None = DOCS_RESULTS) -> RunSummary:
     """Run every unfinished unit of ``cfg`` (``jobs`` processes), the post-run analyses, then the report.
 
     ``out``: the results root (standard layout, :meth:`ExperimentPaths.of`) or explicit paths.
+    ``docs_root``: where ``publish`` keeps run records (:mod:`.archive`); the records ``out``
+    lacks are restored from there first, so published runs are not run again (None: none).
     Each process and its subprocesses get ``OMP_NUM_THREADS = cores // jobs`` (capped by an
     ``OMP_NUM_THREADS`` already set), so ``jobs`` parallel runs do not oversubscribe the cores.
     """
     t_start = time.time()
     paths = out if isinstance(out, ExperimentPaths) else ExperimentPaths.of(cfg, out)
     paths.runs.mkdir(parents=True, exist_ok=True)
+    if docs_root is not None:
+        restore_records(cfg, paths.exp_dir, docs_root)
     threads = threads_per_job(jobs)
     saved = {var: os.environ.get(var) for var in THREAD_VARS}
     os.environ.update({var: str(threads) for var in THREAD_VARS})  # inherited by workers and every lerobot subprocess

@@ -23,6 +23,7 @@ from lerobot_eam.experiments.curves import log_freq_of, read_loss_curve
 from lerobot_eam.experiments.plan import ExperimentPaths, TrainPlan, Unit, eval_seed
 from lerobot_eam.experiments.specs import VELOCITY_EVAL_ENV, ModelSpec, TestSpec
 from lerobot_eam.experiments.store import digest, locked, machine_info, read_json, write_json
+from lerobot_eam.experiments.tables import grasp_error_mm
 from lerobot_eam.lerobot_cli import (
     EPISODE_LOG,
     YAW_ERROR_KEYS,
@@ -161,6 +162,8 @@ def ensure_eval(cfg: ExperimentConfig, unit: Unit, test: TestSpec, checkpoint: P
         # rewrite its overlays while they are being composed.
         episodes = evaluated_episodes(eval_dir, seed, n)
         metrics = eval_metrics(eval_dir, episodes)
+        # Kept in the record: a published record must report it after the cache is gone.
+        metrics["median_grasp_error_mm"] = grasp_error_mm({"eval_dir": str(eval_dir), **metrics})
         overlays = compose_overlays(eval_dir, episodes, env.workspace, OVERLAYS_PER_EVAL, start_seed=seed,
                                     object_half_size_m=env.object_half_size_m) if eam else []
     return {

@@ -123,7 +123,8 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "is_success": summarize(e["is_success_pct"] for e in evals),
                     # Logged since the metric exists; older evaluations show a dash.
                     "is_aimed": summarize(e.get("is_aimed_pct") for e in evals),
-                    "grasp_err_mm": summarize(grasp_error_mm(e) for e in evals),
+                    "grasp_err_mm": summarize(e["median_grasp_error_mm"] if "median_grasp_error_mm" in e else grasp_error_mm(e)
+                                              for e in evals),
                     # Medians per evaluation; evaluations from before the yaw errors were logged show a dash.
                     "yaw_err_deg": summarize(e.get("median_yaw_error_deg") for e in evals),
                     "cmd_yaw_err_deg": summarize(e.get("median_cmd_yaw_error_deg") for e in evals),

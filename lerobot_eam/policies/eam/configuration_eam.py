@@ -68,8 +68,12 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             the two.
         antialias: the anti-aliased backbone (blur pooling, low-passed up-sampling, SiLU instead of
             ReLU, low-passed coarse-level activations; see :class:`lerobot_eam.backbones.EAMBackbone`):
-            a much smaller 45-degree equivariance error for C8 and C16. Off by default until an
-            experiment shows it pays off in grasps (RESULTS.md, "Backbones: equivariance at init").
+            a much smaller 45-degree equivariance error for C8 and C16. ``None`` (default): on for the
+            groups with rotations that are not grid operations (C8, C16, D8...), where it carries the
+            yaw of rotated objects (RESULTS.md, "Grasp orientation: trained on vertical rectangles
+            only": C8 lifts 98 % instead of 71.5 % of randomly rotated rectangles at 75 locations),
+            off for ``unet`` (the thesis' topology) and the exact groups (C4, D4), where it changes no
+            equivariance; RESULTS.md, "Backbones: equivariance at init", gives the errors.
         head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
             near-zero weights and the bias ``logit(mean target value)``, so training begins at the
             loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
@@ -140,7 +144,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     depth: int = 3
     kernel_size: int = 3
     padding_mode: str = "zeros"
-    antialias: bool = False
+    antialias: bool | None = None
     head_init: str = "prior"
     map_type: str = "gradient"
     loss: str = "peak_l1_mse"
@@ -181,11 +185,14 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         if self.label_key == ACTION and self.normalization_mapping.get("ACTION") != NormalizationMode.IDENTITY:
             raise ValueError("policy.normalization_mapping ACTION must be IDENTITY: the grasp label is read from action, in metres")
 
+        group = None
         if self.backbone != "unet":
             try:
-                from_name(self.backbone)
+                group = from_name(self.backbone)
             except ValueError as e:
                 raise ValueError(f"policy.backbone must be {BACKBONES_HINT}, got {self.backbone!r}: {e}") from None
+        if self.antialias is None:
+            self.antialias = group is not None and not group.all_exact
         if self.padding_mode not in PADDING_MODES:
             raise ValueError(f"policy.padding_mode must be one of {PADDING_MODES}, got {self.padding_mode!r}")
         if self.head_init not in HEAD_INITS:
@@ -196,7 +203,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             raise ValueError(f"policy.loss must be one of {LOSSES}, got {self.loss!r}")
         if self.predict_yaw:
             try:
-                check_num_angles(None if self.backbone == "unet" else from_name(self.backbone), self.num_angles)
+                check_num_angles(group, self.num_angles)
             except ValueError as e:
                 raise ValueError(f"policy.num_angles: {e}") from None
         if self.angle_target not in ANGLE_TARGETS:
