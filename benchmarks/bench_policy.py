@@ -13,7 +13,9 @@ duplicate indices in a thread-dependent order), to time the reproducible expansi
 
 ``--antialias-rows`` adds "unet, antialias" and "C8 exported, antialias" (``--policy.antialias=true``:
 blur pooling, SiLU, low-passes), so one run prints the exported anti-aliased C8's latency against
-the default (max-pool) unet's (issue 12's bar: <= 1.5) and the cost of anti-aliasing.
+the default (max-pool) unet's (issue 12's bar: <= 1.5) and the cost of anti-aliasing. Every row
+sets ``antialias`` explicitly: the plain rows are the max-pool networks, the anti-aliased C8 is the
+policy's default C8 (``EAMConfig.antialias`` resolves to on for C8).
 """
 
 from __future__ import annotations
