@@ -26,7 +26,7 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from lerobot_eam.experiments import ConfigError, ExperimentConfig, load_config  # noqa: E402
-from lerobot_eam.experiments.archive import DOCS_RESULTS, restore_records  # noqa: E402
+from lerobot_eam.experiments.archive import DOCS_RESULTS, records_dir, restore_records  # noqa: E402
 from lerobot_eam.experiments.plan import ExperimentPaths, is_finished, plan_units  # noqa: E402
 from lerobot_eam.lerobot_cli import REPO_ROOT, log_package_to  # noqa: E402
 
@@ -82,12 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     pub.add_argument("--docs", default=str(DOCS_RESULTS), help="plots and run records go to <docs>/<name>/ (default: docs/results)")
     lst = sub.add_parser("list", help="the experiment configs and how many of their runs are finished")
     lst.add_argument("--out", default="results")
+    lst.add_argument("--docs", default=str(DOCS_RESULTS), help="published records (default: docs/results)")
     args = ap.parse_args(argv)
     log_package_to(sys.stderr)
 
     try:
         if args.command == "list":
-            return _list(Path(args.out))
+            return _list(Path(args.out), Path(args.docs))
         cfg = _load(args.config, getattr(args, "quick", False))
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -155,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if failed else 0
 
 
-def _list(out: Path) -> int:
+def _list(out: Path, docs: Path) -> int:
     for path in sorted(CONFIG_DIR.glob("*.json")):
         try:
             cfg = load_config(path)
@@ -165,7 +166,9 @@ def _list(out: Path) -> int:
         for c in (cfg, cfg.for_quick()):
             paths = ExperimentPaths.of(c, out)
             units = plan_units(c)
-            done = sum(is_finished(c, u, paths) for u in units)
+            # Published records count as finished: `run` restores them instead of running them again.
+            published = ExperimentPaths(out=paths.out, exp_dir=records_dir(c, docs), shared=paths.shared)
+            done = sum(is_finished(c, u, paths) or (not c.quick_mode and is_finished(c, u, published)) for u in units)
             tag = "quick" if c.quick_mode else "full"
             print(f"{c.results_name:20s} {tag:5s} {done:3d}/{len(units):3d} runs finished  "
                   f"[{len(c.datasets)} datasets x {len(c.models)} models x {c.replicates} reps; {len(c.tests)} tests]"
