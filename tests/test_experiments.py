@@ -110,6 +110,24 @@ def test_bad_values_are_errors_that_say_what_is_wrong(mutate, words):
         assert w in str(e.value), (w, str(e.value))
 
 
+def test_the_training_cache_key_names_the_network_the_default_antialias_setting_builds(tmp_path):
+    from lerobot_eam.experiments.plan import Unit, unit_inputs
+
+    data = tiny_config()
+    base = {"policy": "eam", "steps": 3, "batch_size": 4}
+    data["models"] = [{**base, "name": n, "args": a} for n, a in [
+        ("c8", {"backbone": "C8"}), ("c8_aa", {"backbone": "C8", "antialias": True}),
+        ("c8_max", {"backbone": "C8", "antialias": False}),
+        ("d4", {"backbone": "D4"}), ("d4_max", {"backbone": "D4", "antialias": False})]]
+    data["thesis"] = []
+    cfg = parse_config(data, "tiny.json")
+    paths = ExperimentPaths.of(cfg, tmp_path)
+    name = {m.name: unit_inputs(cfg, Unit("rect2", m.name, 0), paths)[1].name.rsplit("_", 1)[1] for m in cfg.models}
+    # C8 is anti-aliased by default; pinning antialias=false names the max-pool network of older caches.
+    assert name["c8"] == name["c8_aa"] != name["c8_max"]
+    assert name["d4"] == name["d4_max"]  # D4 never defaulted to anti-aliasing
+
+
 def test_cli_reports_a_bad_config_with_exit_status_2(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**tiny_config(), "stepz": 1}))

@@ -148,6 +148,28 @@ def train_steps(model: ModelSpec, gen: GenerationConfig) -> int | None:
     return steps_for_epochs(int(info["total_frames"]), model.batch_size, model.epochs)
 
 
+def _key_args(model: ModelSpec) -> dict:
+    """``model.args`` as the training cache key holds them: with ``antialias`` resolved and written
+    only where it is on.
+
+    ``--policy.antialias`` defaulted to off until it became the default of the groups with
+    off-grid rotations (C8, C16...): an unpinned C8 must not reuse a max-pool checkpoint of an
+    older cache, and ``antialias: false`` pinned on a published config names the checkpoint it
+    trained before the pin.
+    """
+    args = dict(model.args)
+    if model.policy != "eam":
+        return args
+    antialias = args.pop("antialias", None)
+    if antialias is None:
+        from lerobot_eam.policies.eam.configuration_eam import default_antialias
+
+        antialias = default_antialias(args.get("backbone", "unet"))
+    if antialias:
+        args["antialias"] = True
+    return args
+
+
 def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: ExperimentPaths) -> TrainPlan:
     """The ``lerobot-train`` command of ``model`` on ``gen``'s dataset (same code path as the CLI).
 
@@ -157,7 +179,7 @@ def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: E
     seed = model.seed + replicate
     ds_name = Path(gen.root).name
     budget = {"steps": model.steps} if model.steps is not None else {"epochs": model.epochs}
-    spec = {"dataset": ds_name, "policy": model.policy, "args": model.args, **budget,
+    spec = {"dataset": ds_name, "policy": model.policy, "args": _key_args(model), **budget,
             "batch_size": model.batch_size, "seed": seed, "num_workers": model.num_workers}
     arch = model.args.get("backbone", model.args.get("encoder"))
     tag = model.policy + (f"-{arch}" if arch is not None else "")

@@ -39,6 +39,14 @@ DEPTH_UNIT_HINT = (
 LEGACY_LABEL_KEY = "grasp_target"
 
 
+def default_antialias(backbone: str) -> bool:
+    """``EAMConfig.antialias`` when not given: on for the groups with rotations that are not grid
+    operations (C8, C16, D8...), off for ``unet`` and the exact groups (C4, D4)."""
+    from lerobot_eam.backbones import from_name
+
+    return backbone != "unet" and not from_name(backbone).all_exact
+
+
 @PreTrainedConfig.register_subclass("eam")
 @dataclass
 class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
@@ -192,7 +200,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             except ValueError as e:
                 raise ValueError(f"policy.backbone must be {BACKBONES_HINT}, got {self.backbone!r}: {e}") from None
         if self.antialias is None:
-            self.antialias = group is not None and not group.all_exact
+            self.antialias = default_antialias(self.backbone)
         if self.padding_mode not in PADDING_MODES:
             raise ValueError(f"policy.padding_mode must be one of {PADDING_MODES}, got {self.padding_mode!r}")
         if self.head_init not in HEAD_INITS:
