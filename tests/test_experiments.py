@@ -249,6 +249,8 @@ def test_published_records_let_a_fresh_clone_skip_the_published_runs_and_report_
     published = docs / "tiny" / "records"
     assert sorted(p.name for p in (published / "runs").glob("*.json")) == ["rect2__unet__r0.json", "rect2__unet__r1.json"]
     assert (published / "manifest.json").exists()
+    # Committed files name the results root relatively, not this machine's path.
+    assert all(str(out) not in f.read_text() for f in [*published.glob("runs/*.json"), published / "manifest.json"])
 
     fresh = tmp_path / "fresh_clone_results"  # a new machine: no datasets, checkpoints or records
     assert main(["run", str(cfg_path), "--out", str(fresh), "--docs", str(docs), "--no-progress"]) == 0

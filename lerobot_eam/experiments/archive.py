@@ -38,11 +38,12 @@ def records_dir(cfg: ExperimentConfig, docs_root: str | Path = DOCS_RESULTS) -> 
 
 
 def _invocation_id(inv: dict) -> tuple:
-    return inv.get("started_at"), inv.get("command"), inv.get("wall_s")
+    # Not the command: the published copy names the results root relatively.
+    return inv.get("started_at"), inv.get("wall_s"), inv.get("jobs")
 
 
 def _merge_manifest(src: Path, dst: Path, name: str) -> None:
-    """Union of both manifests' invocations (by start time, command and wall time), oldest first."""
+    """Union of both manifests' invocations (by start time, wall time and jobs), oldest first."""
     theirs, mine = read_json(src), read_json(dst)
     if theirs is None:
         return
@@ -87,10 +88,12 @@ def archive_records(cfg: ExperimentConfig, exp_dir: str | Path, docs_root: str |
     if dst.exists():
         shutil.rmtree(dst)
     (dst / "runs").mkdir(parents=True)
+    # Cache paths are kept for reference, relative to the results root: the machine's is no one else's.
+    root = str(exp_dir.resolve().parent)
     for record in sorted((exp_dir / "runs").glob("*.json")):
-        shutil.copy2(record, dst / "runs" / record.name)
+        (dst / "runs" / record.name).write_text(record.read_text().replace(root, "results"))
     if (exp_dir / MANIFEST).exists():
-        shutil.copy2(exp_dir / MANIFEST, dst / MANIFEST)
+        (dst / MANIFEST).write_text((exp_dir / MANIFEST).read_text().replace(root, "results"))
     for name in ANALYSES:
         if (exp_dir / "analysis" / name).exists():
             shutil.copy2(exp_dir / "analysis" / name, dst / name)

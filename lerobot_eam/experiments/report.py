@@ -111,6 +111,7 @@ def publish(cfg: ExperimentConfig, exp_dir: str | Path, results_md: str | Path, 
     section_path = render_results_section(cfg, exp_dir, status + out["body"], plots, maps, out["run_records"],
                                           link_base=results_md.parent)
     section = section_path.read_text().replace(f"## {_title(cfg)}", f"### {_title(cfg)}", 1).rstrip() + "\n"
+    section = section.replace(str(exp_dir.resolve().parent), "results")  # the commands' --out, as on any clone
     begin, end = f"<!-- experiment:{cfg.name} -->", f"<!-- /experiment:{cfg.name} -->"
     text = results_md.read_text() if results_md.exists() else ""
     block = f"{begin}\n{section}{end}"
