@@ -190,7 +190,8 @@ def test_a_rerun_skips_every_finished_run(tiny_run, capsys):
     assert [p.stat().st_mtime_ns for p in runs] == mtimes
     assert [p.stat().st_mtime_ns for p in evals] == eval_mtimes
     manifest = json.loads((out / "tiny" / "manifest.json").read_text())
-    assert [len(i["ran"]) for i in manifest["invocations"]] == [2, 0]
+    assert [len(i["ran"]) for i in manifest["invocations"]] == [2, 0]  # one entry per invocation, kept up to date
+    assert manifest["invocations"][0]["wall_s"] > 0
 
 
 def test_a_run_reports_table_plots_and_a_results_section(tiny_run):

@@ -170,6 +170,25 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
                 cfg.results_name, len(units), len(todo), len(skipped), jobs, threads, paths.exp_dir)
     failed: dict[str, str] = {}
     ran: list[str] = []
+    invocation = {
+        "command": command or f"python -m lerobot_eam.experiments run {cfg.name}",
+        "started_at": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t_start)),
+        "wall_s": 0.0,
+        "jobs": jobs,
+        "threads_per_job": threads,
+        "ran": ran,
+        "skipped": skipped,
+        "failed": failed,
+        "machine": machine_info(),
+    }
+
+    def finished(run_id: str | None) -> None:
+        # The manifest is brought up to date after every run: an invocation killed part-way (a
+        # session's end) still accounts for the wall time of the runs it finished.
+        if run_id is not None:
+            ran.append(run_id)
+        invocation["wall_s"] = round(time.time() - t_start, 1)
+        _write_invocation(paths.exp_dir / "manifest.json", cfg.name, invocation)
 
     with contextlib.ExitStack() as stack:
         # One pool for both phases: spawning workers (and their imports) costs seconds each time.
@@ -189,7 +208,7 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
             for u in runnable:
                 try:
                     run_unit(cfg, u, paths, async_envs=async_envs)
-                    ran.append(u.run_id)
+                    finished(u.run_id)
                 except (RuntimeError, OSError, ValueError) as e:
                     failed[u.run_id] = str(e)
                     logger.error("run %s failed: %s", u.run_id, e)
@@ -201,7 +220,7 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
                 u = futures[fut]
                 try:
                     fut.result()
-                    ran.append(u.run_id)
+                    finished(u.run_id)
                 except Exception as e:  # noqa: BLE001  (a failed run must not stop the others)
                     failed[u.run_id] = f"{type(e).__name__}: {e}"
                     logger.error("run %s failed (log: %s): %s", u.run_id, paths.exp_dir / "logs" / f"{u.run_id}.run.log", e)
@@ -212,23 +231,18 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
     if not failed:
         run_post_analyses(cfg, paths, threads)
 
-    wall_s = time.time() - t_start
-    manifest_path = paths.exp_dir / "manifest.json"
-    manifest = read_json(manifest_path) or {"experiment": cfg.name, "invocations": []}
-    manifest["invocations"].append({
-        "command": command or f"python -m lerobot_eam.experiments run {cfg.name}",
-        "started_at": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t_start)),
-        "wall_s": round(wall_s, 1),
-        "jobs": jobs,
-        "threads_per_job": threads,
-        "ran": ran,
-        "skipped": skipped,
-        "failed": failed,
-        "machine": machine_info(),
-    })
-    write_json(manifest_path, manifest)
+    finished(None)
     write_report(cfg, paths.exp_dir)
-    return RunSummary(exp_dir=paths.exp_dir, ran=ran, skipped=skipped, failed=failed, wall_s=wall_s)
+    return RunSummary(exp_dir=paths.exp_dir, ran=ran, skipped=skipped, failed=failed, wall_s=time.time() - t_start)
+
+
+def _write_invocation(manifest_path: Path, name: str, invocation: dict) -> None:
+    """Add ``invocation`` to the manifest, or replace its earlier state (same start time and command)."""
+    manifest = read_json(manifest_path) or {"experiment": name, "invocations": []}
+    same = (invocation["started_at"], invocation["command"])
+    manifest["invocations"] = [i for i in manifest["invocations"] if (i.get("started_at"), i.get("command")) != same]
+    manifest["invocations"].append(invocation)
+    write_json(manifest_path, manifest)
 
 
 def _generate_datasets(cfg: ExperimentConfig, todo: list[Unit], paths: ExperimentPaths, pool, progress: bool) -> dict[str, str]:
