@@ -124,27 +124,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --replicates must be in [1, {cfg.replicates}] for {cfg.name}, got {args.replicates}", file=sys.stderr)
             return 2
         cfg = dataclasses.replace(cfg, replicates=args.replicates)
-    if args.datasets is not None:
-        wanted = [n for n in args.datasets.split(",") if n]
-        known = [d.name for d in cfg.datasets]
-        unknown = [n for n in wanted if n not in known]
-        if unknown or not wanted:
-            print(f"error: --datasets {args.datasets!r}: {cfg.name} has datasets {', '.join(known)}", file=sys.stderr)
-            return 2
-        quick_sets = [n for n in (cfg.quick.datasets or []) if n in wanted] or None
-        cfg = dataclasses.replace(cfg, datasets=[d for d in cfg.datasets if d.name in wanted],
-                                  thesis=[t for t in cfg.thesis if t.dataset in wanted],
-                                  quick=dataclasses.replace(cfg.quick, datasets=quick_sets))
-    if args.models is not None:
-        wanted = [n for n in args.models.split(",") if n]
-        known = [m.name for m in cfg.models]
-        if [n for n in wanted if n not in known] or not wanted:
-            print(f"error: --models {args.models!r}: {cfg.name} has models {', '.join(known)}", file=sys.stderr)
-            return 2
-        quick_models = [n for n in (cfg.quick.models or []) if n in wanted] or None
-        cfg = dataclasses.replace(cfg, models=[m for m in cfg.models if m.name in wanted],
-                                  thesis=[t for t in cfg.thesis if t.model in wanted],
-                                  quick=dataclasses.replace(cfg.quick, models=quick_models))
+    for kind, arg in (("datasets", args.datasets), ("models", args.models)):
+        if arg is not None:
+            cfg = _only(cfg, kind, arg)
+            if cfg is None:
+                return 2
     from lerobot_eam.experiments.runner import run_experiment
 
     command = "python -m lerobot_eam.experiments " + shlex.join(argv)
@@ -154,6 +138,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[experiments] {cfg.results_name}: {ran + skipped + failed} runs, {ran + failed} to run, {skipped} finished "
           f"(skipped); ran {ran}, skipped {skipped}, failed {failed} in {summary.wall_s:.0f} s -> {summary.exp_dir / 'table.md'}")
     return 1 if failed else 0
+
+
+def _only(cfg: ExperimentConfig, kind: str, arg: str) -> ExperimentConfig | None:
+    """``cfg`` with only the comma-separated ``kind`` ("datasets" or "models") named in ``arg``, and
+    their thesis references and quick subset; None (after printing why) for an unknown name."""
+    wanted = [n for n in arg.split(",") if n]
+    known = [x.name for x in getattr(cfg, kind)]
+    if [n for n in wanted if n not in known] or not wanted:
+        print(f"error: --{kind} {arg!r}: {cfg.name} has {kind} {', '.join(known)}", file=sys.stderr)
+        return None
+    field = kind[:-1]  # a thesis reference names its "dataset" / "model"
+    quick = [n for n in (getattr(cfg.quick, kind) or []) if n in wanted] or None
+    return dataclasses.replace(cfg, **{kind: [x for x in getattr(cfg, kind) if x.name in wanted]},
+                               thesis=[t for t in cfg.thesis if getattr(t, field) in wanted],
+                               quick=dataclasses.replace(cfg.quick, **{kind: quick}))
 
 
 def _list(out: Path, docs: Path) -> int:

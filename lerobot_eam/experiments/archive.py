@@ -29,7 +29,7 @@ logger = logging.getLogger(__name__)
 DOCS_RESULTS = REPO_ROOT / "docs" / "results"
 RECORDS = "records"
 MANIFEST = "manifest.json"
-ANALYSES = ("timing.json",)  # analyses/*.json whose figures the report reads (map grids are images, published apart)
+ANALYSES = ("timing.json",)  # analysis/*.json whose figures the report reads (map grids are images, published apart)
 
 
 def records_dir(cfg: ExperimentConfig, docs_root: str | Path = DOCS_RESULTS) -> Path:
