@@ -108,7 +108,7 @@ def main() -> None:
     ap.add_argument("--sampler-seed", type=int,
                     help="shuffle the episodes with this seed instead of --seed (same init, another data order)")
     ap.add_argument("--head-std", type=float,
-                    help="re-initialise the head's weights with this std (the prior bias kept; default 1e-3)")
+                    help="--policy.head_init_std: std of the prior head's weights (default: the config's, 1e-3)")
     ap.add_argument("--save-maps", help="write the test (else training) home images, labels, decoded grasps and "
                                         "sigmoid maps to this .npz, for inspection")
     args = ap.parse_args()
@@ -120,10 +120,9 @@ def main() -> None:
     modes = args.padding_mode.split(",")
 
     cfg = EAMConfig(device="cpu", backbone=args.backbone, loss=args.loss, push_to_hub=False, depth=args.depth,
-                    padding_mode=modes[0], predict_yaw=args.predict_yaw, antialias=args.antialias)
+                    padding_mode=modes[0], predict_yaw=args.predict_yaw, antialias=args.antialias,
+                    **({} if args.head_std is None else {"head_init_std": args.head_std}))
     policy = make_policy(cfg=cfg, ds_meta=ds.meta)
-    if args.head_std is not None:
-        policy.backbone.init_head(bias=float(policy.backbone.head_conv.bias.detach().flatten()[0]), weight_std=args.head_std)
     if len(modes) > 1:
         set_level_padding(policy.backbone, modes)
     preset = cfg.get_optimizer_preset()

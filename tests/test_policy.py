@@ -78,6 +78,24 @@ def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
     assert max(losses["default", s] for s in range(4)) > 1.5 * flat
 
 
+@pytest.mark.parametrize("backbone", ["unet", "D4"])
+def test_head_init_std_scales_the_prior_heads_weights_and_keeps_its_flat_start(backbone):
+    # A larger head init is the escape from a training that stays on the flat map (RESULTS.md,
+    # "Grasp orientation, findings"): the weights take the asked spread, the bias stays the prior.
+    batch = scene_batch(b=2)
+    stds, biases = {}, {}
+    for std in (1e-3, 1e-2):
+        torch.manual_seed(1000)
+        policy = EAMPolicy(make_config(backbone=backbone, head_init_std=std))
+        head = policy.backbone.head_conv
+        stds[std], biases[std] = float(head.weight.std()), float(head.bias.flatten()[0])
+        with torch.no_grad():
+            assert torch.isfinite(policy.forward(batch)[0])
+    assert stds[1e-3] == pytest.approx(1e-3, rel=0.35) and stds[1e-2] == pytest.approx(1e-2, rel=0.35)
+    assert stds[1e-2] / stds[1e-3] == pytest.approx(10, rel=1e-4)  # same draw, scaled: same seed, same init up to std
+    assert biases[1e-2] == biases[1e-3]
+
+
 def test_prior_logit_is_the_mean_target_value():
     ws = make_config().workspace()
     p = float(make_target_maps(ws, [ws.center_m]).mean())
@@ -241,6 +259,9 @@ def test_replan_once_refuses_another_batch_size_without_reset():
         ({"replan": "sometimes"}, "policy.replan"),
         ({"padding_mode": "mirror"}, "policy.padding_mode must be one of"),
         ({"head_init": "zeros"}, "policy.head_init must be one of"),
+        ({"head_init_std": -0.01}, "policy.head_init_std must be a finite number >= 0"),
+        ({"head_init_std": float("nan")}, "policy.head_init_std must be a finite number >= 0"),
+        ({"head_init": "default", "head_init_std": 0.01}, "has no effect: drop it or use --policy.head_init=prior"),
     ],
 )
 def test_bad_config_values_raise(kwargs, match):

@@ -87,6 +87,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
             whose random offset can start the sigmoid map far from the targets; RESULTS.md,
             "Accuracy on sample sizes", reports what that did to G-CNN trainings.
+        head_init_std: standard deviation of the ``"prior"`` head's 1x1 weights (default 1e-3).
+            Gradients reach the backbone through these weights, so a tiny value can leave a
+            training on a plateau where the map stays flat: RESULTS.md, "Grasp orientation,
+            findings", has a D4 training seed that learnt no peak at 1e-3 and did at 0.01.
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"peak_l1_mse"`` (default: the thesis' L1 + MSE averaged separately over the
             target's peak block and the rest, so the peak, and with ``predict_yaw`` the angle
@@ -154,6 +158,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     padding_mode: str = "zeros"
     antialias: bool | None = None
     head_init: str = "prior"
+    head_init_std: float = 1e-3
     map_type: str = "gradient"
     loss: str = "peak_l1_mse"
     image_key: str = HOME_IMAGE_KEY
@@ -205,6 +210,11 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             raise ValueError(f"policy.padding_mode must be one of {PADDING_MODES}, got {self.padding_mode!r}")
         if self.head_init not in HEAD_INITS:
             raise ValueError(f"policy.head_init must be one of {HEAD_INITS}, got {self.head_init!r}")
+        if not (math.isfinite(self.head_init_std) and self.head_init_std >= 0):
+            raise ValueError(f"policy.head_init_std must be a finite number >= 0 (e.g. 0.001), got {self.head_init_std!r}")
+        if self.head_init != "prior" and self.head_init_std != EAMConfig.head_init_std:
+            raise ValueError(f"policy.head_init_std sets the \"prior\" head init; with head_init={self.head_init!r} "
+                             "it has no effect: drop it or use --policy.head_init=prior")
         if self.map_type not in MAP_TYPES:
             raise ValueError(f"policy.map_type must be one of {MAP_TYPES}, got {self.map_type!r}")
         if self.loss not in LOSSES:

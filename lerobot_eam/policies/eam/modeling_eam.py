@@ -97,7 +97,7 @@ class EAMPolicy(PreTrainedPolicy):
             self.backbone.init_head(bias=prior_logit(
                 self.workspace, config.map_type, config.loss, config.num_angles if config.predict_yaw else None,
                 config.angle_target, config.grasp_yaw_period_rad,
-            ))
+            ), weight_std=config.head_init_std)
             if self.learns_height:  # start at the fixed height: the nominal object's grasp
                 self.backbone.init_height_head(bias=config.grasp_height_m / LEARNED_HEIGHT_UNIT_M)
         self.schedule = config.schedule.scaled_to_fps(config.fps)
