@@ -87,10 +87,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
             whose random offset can start the sigmoid map far from the targets; RESULTS.md,
             "Accuracy on sample sizes", reports what that did to G-CNN trainings.
-        head_init_std: standard deviation of the ``"prior"`` head's 1x1 weights (default 1e-3).
-            Gradients reach the backbone through these weights, so a tiny value can leave a
-            training on a plateau where the map stays flat: RESULTS.md, "Grasp orientation,
-            findings", has a D4 training seed that learnt no peak at 1e-3 and did at 0.01.
+        head_init_std: standard deviation of the ``"prior"`` head's 1x1 weights (default 1e-3:
+            near-flat, yet not zero, so gradients reach the backbone from the first step). It
+            changes the initial draw, nothing else; RESULTS.md, "Grasp orientation, findings",
+            measures it on D4 trainings that stayed on the flat map: no cure (one of two learnt).
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"peak_l1_mse"`` (default: the thesis' L1 + MSE averaged separately over the
             target's peak block and the rest, so the peak, and with ``predict_yaw`` the angle
