@@ -24,12 +24,12 @@ of 75 rectangles, i.e. a dataset generated with ``--num-locations 75 --object re
     python benchmarks/train_decode_error.py --root outputs/rect75s2 --backbone D4 --seed 1002 --loss peak_l1_mse
 
 The rotation_grasp_vertical C8 training (75 vertical rectangles, seed 0) that learnt no peak, and
-the same initialisation with another data order or a larger head init::
+the same initialisation with another data order or a zero head (``--policy.head_init_std=0``)::
 
     python -m datasets_gen --repo-id t/v75 --root outputs/v75 --num-locations 75 --object rect --seed 0
     python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse
     python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse --sampler-seed 1001
-    python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse --head-std 0.01
+    python benchmarks/train_decode_error.py --root outputs/v75 --backbone C8 --seed 1000 --loss peak_l1_mse --head-std 0
 
 Translation test (trained on the lower 20 % strip, tested on the whole workspace; fixed yaw)::
 
@@ -109,6 +109,9 @@ def main() -> None:
                     help="shuffle the episodes with this seed instead of --seed (same init, another data order)")
     ap.add_argument("--head-std", type=float,
                     help="--policy.head_init_std: std of the prior head's weights (default: the config's, 1e-3)")
+    ap.add_argument("--dead-units", action="store_true",
+                    help="also log the share of ReLU channels that are zero on the whole training batch "
+                         "(dead units: a backbone that cannot carry the object's position to the head)")
     ap.add_argument("--save-maps", help="write the test (else training) home images, labels, decoded grasps and "
                                         "sigmoid maps to this .npz, for inspection")
     args = ap.parse_args()
@@ -136,6 +139,15 @@ def main() -> None:
             for i in range(0, len(order), args.batch_size):
                 yield episode_of_frame[order[i : i + args.batch_size]]
 
+    dead: list[float] = []  # per ReLU call of the step: share of channels zero on every pixel of every image
+    if args.dead_units:
+        def count_dead(_module, _inputs, out):
+            dead.append(float((out.detach().amax(dim=(0, 2, 3)) <= 0).float().mean()))
+
+        for m in policy.backbone.modules():
+            if isinstance(m, torch.nn.ReLU):
+                m.register_forward_hook(count_dead)
+
     history = []
     policy.train()
     for step, e in zip(range(1, args.steps + 1), batches(), strict=False):
@@ -144,11 +156,13 @@ def main() -> None:
         torch.nn.utils.clip_grad_norm_(policy.parameters(), preset.grad_clip_norm)
         opt.step()
         opt.zero_grad()
-        history.append((float(loss.detach()), info["decode_error_mm"]))
+        history.append((float(loss.detach()), info["decode_error_mm"], float(np.mean(dead)) if dead else None))
+        dead.clear()
         if step % args.log_every == 0 or step == args.steps:
             recent = history[-args.log_every :]
+            dead_txt = f", dead ReLU channels {100 * np.mean([h[2] for h in recent]):.1f} %" if args.dead_units else ""
             print(f"step {step} loss {np.mean([h[0] for h in recent]):.4f} "
-                  f"training-batch decode error {np.mean([h[1] for h in recent]):.1f} mm", flush=True)
+                  f"training-batch decode error {np.mean([h[1] for h in recent]):.1f} mm{dead_txt}", flush=True)
     policy.eval()
 
     def decode_errors(imgs: torch.Tensor, acts: torch.Tensor, prefix: str) -> dict:

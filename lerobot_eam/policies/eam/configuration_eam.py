@@ -89,8 +89,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             "Accuracy on sample sizes", reports what that did to G-CNN trainings.
         head_init_std: standard deviation of the ``"prior"`` head's 1x1 weights (default 1e-3:
             near-flat, yet not zero, so gradients reach the backbone from the first step). It
-            changes the initial draw, nothing else; RESULTS.md, "Grasp orientation, findings",
-            measures it on D4 trainings that stayed on the flat map: no cure (one of two learnt).
+            scales the initial draw, nothing else; RESULTS.md, "Grasp orientation, findings",
+            measures 1e-3, 0.01 and 0 on D4 trainings that stayed on the flat map: each leaves
+            some draw there, so the default is kept.
         map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
         loss: ``"peak_l1_mse"`` (default: the thesis' L1 + MSE averaged separately over the
             target's peak block and the rest, so the peak, and with ``predict_yaw`` the angle
