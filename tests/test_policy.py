@@ -350,13 +350,16 @@ def _corner_batch():
     return batch
 
 
-def test_saving_a_policy_that_learnt_no_peak_warns_with_the_fix(tmp_path, caplog):
-    policy = EAMPolicy(make_config()).train()
+@pytest.mark.parametrize("loss,fix", [("l1_mse", "--policy.loss=peak_l1_mse"), ("peak_l1_mse", "another --seed")])
+def test_saving_a_policy_that_learnt_no_peak_warns_with_the_fix(tmp_path, caplog, loss, fix):
+    # The fix named is one the user has not taken yet: the peak loss, else more steps or another seed.
+    policy = EAMPolicy(make_config(loss=loss)).train()
     policy.forward(_corner_batch())
     with caplog.at_level("WARNING", logger="lerobot_eam"):
         policy.save_pretrained(tmp_path / "ckpt")
     (warning,) = [r for r in caplog.records if r.levelname == "WARNING"]
-    assert "no usable peak" in warning.getMessage() and "--policy.loss=peak_l1_mse" in warning.getMessage()
+    assert "no usable peak" in warning.getMessage() and fix in warning.getMessage()
+    assert (loss == "l1_mse") == ("--policy.loss=peak_l1_mse" in warning.getMessage())
     assert EAMPolicy.from_pretrained(tmp_path / "ckpt") is not None  # the warning loses nothing
 
 

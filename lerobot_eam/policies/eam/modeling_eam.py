@@ -132,10 +132,14 @@ class EAMPolicy(PreTrainedPolicy):
             return None
         mean_mm = sum(self._recent_decode_errors_mm) / len(self._recent_decode_errors_mm)
         if mean_mm > NO_PEAK_DECODE_ERROR_MM:
+            if self.config.loss == "peak_l1_mse":
+                fix = ("Train longer (--steps) or from another --seed: some initialisations stay on the flat map "
+                       "for hundreds of steps (RESULTS.md, 'Grasp orientation, findings')")
+            else:
+                fix = "Train longer, or use --policy.loss=peak_l1_mse (the map's peak weighs as much as its broad ramp)"
             logger.warning(
                 "EAM decode error on the last %d training batches is %.1f mm (> %.0f mm): the action map "
-                "has no usable peak. Train longer, or use --policy.loss=peak_l1_mse (the map's peak weighs "
-                "as much as its broad ramp)", len(self._recent_decode_errors_mm), mean_mm, NO_PEAK_DECODE_ERROR_MM,
+                "has no usable peak. %s", len(self._recent_decode_errors_mm), mean_mm, NO_PEAK_DECODE_ERROR_MM, fix,
             )
         return mean_mm
 
