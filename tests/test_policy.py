@@ -80,8 +80,8 @@ def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
 
 @pytest.mark.parametrize("backbone", ["unet", "D4"])
 def test_head_init_std_scales_the_prior_heads_weights_and_keeps_its_flat_start(backbone):
-    # A larger head init is the escape from a training that stays on the flat map (RESULTS.md,
-    # "Grasp orientation, findings"): the weights take the asked spread, the bias stays the prior.
+    # The knob RESULTS.md, "Grasp orientation, findings", measures on flat-map plateaus: the weights
+    # take the asked spread of the same draw, the bias stays the prior.
     batch = scene_batch(b=2)
     stds, biases = {}, {}
     for std in (1e-3, 1e-2):
