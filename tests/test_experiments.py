@@ -12,7 +12,8 @@ from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
-from lerobot_eam.experiments.tables import METRIC_LABELS, grasp_error_mm, load_runs, summarize, yaw_error_samples
+from lerobot_eam.experiments.tables import (METRIC_LABELS, grasp_error_mm, load_runs, pooled_errors, summarize,
+                                            yaw_error_samples)
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -379,6 +380,15 @@ def test_runs_with_and_without_yaw_errors_aggregate_and_only_the_measured_ones_a
                                                                                      "cmd_yaw_error_deg": [1.0, 3.0]}}
     table = (exp / "table.md").read_text()
     assert METRIC_LABELS["yaw_err_deg"] in table and "| 3.0 | 2.0 |" in table
+    # The pooled median is over every episode of every replicate, not a mean of per-replicate medians.
+    far = json.loads(json.dumps(old))
+    far["tests"]["vertical"].update({"yaw_error_deg": [30.0, 40.0, 50.0], "median_yaw_error_deg": 40.0})
+    (exp / "runs" / f"{far['run_id']}.json").write_text(json.dumps(far))
+    (pooled,) = pooled_errors(cfg, load_runs(exp))
+    assert pooled["yaw_err_deg"]["n"] == 5 and pooled["yaw_err_deg"]["median"] == 30.0 and pooled["height_err_mm"] is None
+    write_report(cfg, exp)
+    assert "| 30.0 (46.0) | 5 |" in (exp / "table.md").read_text()  # the replicate medians' mean would be 21.5
+    (exp / "runs" / f"{old['run_id']}.json").write_text(json.dumps(old))
     assert exp / "yaw_errors.png" in out["plots"] and (exp / "yaw_errors.png").read_bytes()[:4] == b"\x89PNG"
 
     (exp / "runs" / f"{new['run_id']}.json").unlink()  # only the old run: as published before yaw errors
@@ -404,6 +414,7 @@ def test_height_errors_of_objects_of_varied_height_get_columns_and_a_plot(tmp_pa
     assert out["rows"][0]["height_err_mm"]["mean"] == 0.2
     table = (exp / "table.md").read_text()
     assert METRIC_LABELS["height_err_mm"] in table and "| 0.2 | 0.1 |" in table  # 0.06 at one digit
+    assert "| 0.2 (0.3) | 2 |" in table  # pooled height errors: median 0.2, p90 0.28
     assert exp / "height_errors.png" in out["plots"] and (exp / "height_errors.png").read_bytes()[:4] == b"\x89PNG"
     assert yaw_error_samples(cfg, load_runs(exp), HEIGHT_ERROR_KEYS) == {
         ("rect2", "unet", "vertical"): {"height_error_mm": [0.1, 0.3], "cmd_height_error_mm": [0.05, 0.07]}}
