@@ -70,10 +70,10 @@ def box_scene(size=32, b=4, seed=0):
 
 
 # -- equivariance ------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["C4", "D4", "C8"])
-def test_the_depth_channel_and_the_height_output_keep_the_gcnn_exactly_rot90_equivariant(name):
+@pytest.mark.parametrize(("name", "antialias"), [("C4", False), ("D4", False), ("C8", False), ("C8", True)])
+def test_the_depth_channel_and_the_height_output_keep_the_gcnn_exactly_rot90_equivariant(name, antialias):
     torch.manual_seed(0)
-    net = make_backbone(name, in_channels=4, num_angles=8, height_channel=True).double().eval()
+    net = make_backbone(name, in_channels=4, num_angles=8, height_channel=True, antialias=antialias).double().eval()
     x = torch.rand(2, 4, 16, 16, dtype=torch.float64)  # RGB + a depth channel, each a scalar field
     g = from_name(name)
     with torch.no_grad():
