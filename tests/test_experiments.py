@@ -12,8 +12,14 @@ from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
-from lerobot_eam.experiments.tables import (METRIC_LABELS, grasp_error_mm, load_runs, pooled_errors, summarize,
-                                            yaw_error_samples)
+from lerobot_eam.experiments.tables import (
+    METRIC_LABELS,
+    grasp_error_mm,
+    load_runs,
+    pooled_errors,
+    summarize,
+    yaw_error_samples,
+)
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
