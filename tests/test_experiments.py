@@ -10,8 +10,11 @@ import torch
 from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
+from lerobot_eam.experiments.archive import restore_records
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
+from lerobot_eam.experiments.runner import _write_invocation
+from lerobot_eam.experiments.store import merge_invocations, read_json, write_json
 from lerobot_eam.experiments.tables import (
     METRIC_LABELS,
     grasp_error_mm,
@@ -269,6 +272,30 @@ def test_published_records_let_a_fresh_clone_skip_the_published_runs_and_report_
     assert main(["publish", str(cfg_path), "--out", str(fresh), "--results-md", str(md2), "--docs", str(docs)]) == 0
     rows = [[line for line in f.read_text().splitlines() if line.startswith("|")] for f in (md, md2)]
     assert "Incomplete" not in md2.read_text() and rows[0] == rows[1] and len(rows[0]) >= 3
+
+
+def test_publishing_while_an_invocation_runs_counts_that_invocation_once(tmp_path):
+    """A publish in the middle of an invocation archives a snapshot of it (relative --out, shorter wall
+    time); the next restore and the invocation's own later updates must keep one entry, the latest,
+    or the section's wall time counts the invocation twice."""
+    cfg = parse_config(tiny_config("live"))
+    node = {"node": "vm", "cores": 2}
+    older = {"started_at": "2026-12-16 10:00:00", "wall_s": 50.0, "jobs": 2, "machine": node,
+             "command": "python -m lerobot_eam.experiments run live --out results", "ran": ["a"]}
+    snapshot = {"started_at": "2026-12-16 12:00:00", "wall_s": 100.0, "jobs": 2, "machine": node,
+                "command": "python -m lerobot_eam.experiments run live --out results", "ran": ["b"]}
+    live = {**snapshot, "wall_s": 300.0, "command": f"python -m lerobot_eam.experiments run live --out {tmp_path}",
+            "ran": ["b", "c"]}
+    docs, exp = tmp_path / "docs", tmp_path / "live"
+    write_json(docs / "live" / "records" / "manifest.json", {"experiment": "live", "invocations": [older, snapshot]})
+    write_json(exp / "manifest.json", {"experiment": "live", "invocations": [snapshot, live]})  # restored earlier
+    restore_records(cfg, exp, docs)
+    assert read_json(exp / "manifest.json")["invocations"] == [older, live]
+    _write_invocation(exp / "manifest.json", "live", {**live, "wall_s": 400.0, "ran": ["b", "c", "d"]})
+    invs = read_json(exp / "manifest.json")["invocations"]
+    assert [i["wall_s"] for i in invs] == [50.0, 400.0] and invs[1]["ran"] == ["b", "c", "d"]
+    # Two invocations started in the same second on other machines stay apart.
+    assert len(merge_invocations([live], [{**live, "machine": {"node": "other"}}])) == 2
 
 
 def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(tmp_path, capsys):

@@ -21,7 +21,7 @@ import shutil
 from pathlib import Path
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.store import read_json, write_json
+from lerobot_eam.experiments.store import merge_invocations, read_json, write_json
 from lerobot_eam.lerobot_cli import REPO_ROOT
 
 logger = logging.getLogger(__name__)
@@ -37,21 +37,15 @@ def records_dir(cfg: ExperimentConfig, docs_root: str | Path = DOCS_RESULTS) -> 
     return Path(docs_root) / cfg.name / RECORDS
 
 
-def _invocation_id(inv: dict) -> tuple:
-    # Not the command: the published copy names the results root relatively.
-    return inv.get("started_at"), inv.get("wall_s"), inv.get("jobs")
-
-
 def _merge_manifest(src: Path, dst: Path, name: str) -> None:
-    """Union of both manifests' invocations (by start time, wall time and jobs), oldest first."""
+    """Union of both manifests' invocations, one entry per invocation (:func:`.store.merge_invocations`)."""
     theirs, mine = read_json(src), read_json(dst)
     if theirs is None:
         return
     mine = mine or {"experiment": name, "invocations": []}
-    known = {_invocation_id(i) for i in mine["invocations"]}
-    added = [i for i in theirs.get("invocations", []) if _invocation_id(i) not in known]
-    if added:
-        mine["invocations"] = sorted(mine["invocations"] + added, key=lambda i: i.get("started_at") or "")
+    merged = merge_invocations(mine["invocations"], theirs.get("invocations", []))
+    if merged != mine["invocations"]:
+        mine["invocations"] = merged
         write_json(dst, mine)
 
 

@@ -35,7 +35,14 @@ from lerobot_eam.experiments.plan import (
 )
 from lerobot_eam.experiments.report import write_report
 from lerobot_eam.experiments.stages import ensure_checkpoint, ensure_dataset, ensure_eval, eval_env
-from lerobot_eam.experiments.store import machine_info, read_json, threads_per_job, write_json
+from lerobot_eam.experiments.store import (
+    invocation_key,
+    machine_info,
+    merge_invocations,
+    read_json,
+    threads_per_job,
+    write_json,
+)
 from lerobot_eam.lerobot_cli import log_package_to
 
 logger = logging.getLogger(__name__)
@@ -237,11 +244,12 @@ def _run_experiment(cfg: ExperimentConfig, paths: ExperimentPaths, jobs: int, th
 
 
 def _write_invocation(manifest_path: Path, name: str, invocation: dict) -> None:
-    """Add ``invocation`` to the manifest, or replace its earlier state (same start time and command)."""
+    """Add ``invocation`` to the manifest, or replace its earlier state, also a published copy of it
+    (same :func:`.store.invocation_key`)."""
     manifest = read_json(manifest_path) or {"experiment": name, "invocations": []}
-    same = (invocation["started_at"], invocation["command"])
-    manifest["invocations"] = [i for i in manifest["invocations"] if (i.get("started_at"), i.get("command")) != same]
-    manifest["invocations"].append(invocation)
+    key = invocation_key(invocation)
+    manifest["invocations"] = merge_invocations([i for i in manifest["invocations"] if invocation_key(i) != key],
+                                                [invocation])
     write_json(manifest_path, manifest)
 
 

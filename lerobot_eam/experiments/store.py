@@ -64,7 +64,27 @@ def threads_per_job(jobs: int) -> int:
     return threads
 
 
-__all__ = ["digest", "locked", "machine_info", "read_json", "threads_per_job", "write_json"]
+def invocation_key(inv: dict) -> tuple:
+    """Which invocation of the runner a manifest entry describes: its start time, machine and jobs.
+
+    Not the command, whose ``--out`` a published copy names relatively, nor the wall time, which a
+    running invocation updates after every run (each update is the same invocation, later).
+    """
+    return inv.get("started_at"), (inv.get("machine") or {}).get("node"), inv.get("jobs")
+
+
+def merge_invocations(*lists: list[dict]) -> list[dict]:
+    """One entry per :func:`invocation_key`, the latest state of each (the longest wall time), oldest first."""
+    latest: dict[tuple, dict] = {}
+    for inv in (i for entries in lists for i in entries):
+        key = invocation_key(inv)
+        if key not in latest or float(inv.get("wall_s") or 0.0) >= float(latest[key].get("wall_s") or 0.0):
+            latest[key] = inv
+    return sorted(latest.values(), key=lambda i: i.get("started_at") or "")
+
+
+__all__ = ["digest", "invocation_key", "locked", "machine_info", "merge_invocations", "read_json", "threads_per_job",
+           "write_json"]
 
 
 def link_dataset(link: Path, root: str | Path) -> None:
