@@ -11,6 +11,7 @@ from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.archive import restore_records
+from lerobot_eam.experiments.errors import pooled_errors, yaw_error_samples
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
 from lerobot_eam.experiments.runner import _write_invocation
@@ -19,9 +20,7 @@ from lerobot_eam.experiments.tables import (
     METRIC_LABELS,
     grasp_error_mm,
     load_runs,
-    pooled_errors,
     summarize,
-    yaw_error_samples,
 )
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 

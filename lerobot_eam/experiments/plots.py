@@ -10,7 +10,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.tables import METRIC_LABELS, yaw_error_samples
+from lerobot_eam.experiments.errors import yaw_error_samples
+from lerobot_eam.experiments.tables import METRIC_LABELS
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 from lerobot_eam.viz import save_figure
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.specs import METRICS
-from lerobot_eam.lerobot_cli import EPISODE_LOG, HEIGHT_ERROR_KEYS, YAW_ERROR_KEYS, env_fields, seeded_episodes
+from lerobot_eam.lerobot_cli import EPISODE_LOG, env_fields, seeded_episodes
 
 logger = logging.getLogger(__name__)
 
@@ -146,62 +146,6 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     return rows
 
 
-def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict],
-                      keys: tuple[str, ...] = YAW_ERROR_KEYS) -> dict[tuple[str, str, str], dict[str, list[float]]]:
-    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`; or
-    the episode-log errors ``keys``, e.g. :data:`HEIGHT_ERROR_KEYS`, mm), pooled over replicates;
-    episodes whose gripper never closed and runs from before the errors were logged contribute
-    nothing (a cell without any is left out)."""
-    out = {}
-    for d in cfg.datasets:
-        for m in cfg.models:
-            cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
-            for t in cfg.tests_for(d.name) if cfg.evaluate else []:
-                evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
-                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in keys}
-                if any(pooled.values()):
-                    out[(d.name, m.name, t.name)] = pooled
-    return out
-
-
-def pooled_errors(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
-    """Per (dataset, model, test): the TCP's yaw error (degrees) and, where the test varies the object's
-    size, height error (mm) at the close, every episode of every replicate pooled (the median of all
-    the replicates x episodes test grasps, which the per-replicate medians of :func:`aggregate` do not
-    give). Each error: ``{"n", "median", "p90"}``, or None where no episode logged it."""
-    yaw, height = yaw_error_samples(cfg, runs), yaw_error_samples(cfg, runs, HEIGHT_ERROR_KEYS)
-    out = []
-    for key in dict.fromkeys([*yaw, *height]):
-        d, m, t = key
-        row = {"dataset": d, "model": m, "test": t}
-        sized = cfg.test_env(d, t).varies_object_size
-        for name, values in (("yaw_err_deg", yaw.get(key, {}).get("yaw_error_deg")),
-                             ("height_err_mm", height.get(key, {}).get("height_error_mm") if sized else None)):
-            row[name] = ({"n": len(values), "median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
-                         if values else None)
-        if row["yaw_err_deg"] or row["height_err_mm"]:
-            out.append(row)
-    return out
-
-
-def _render_pooled(cfg: ExperimentConfig, pooled: list[dict]) -> list[str]:
-    if not pooled:
-        return []
-    cols = [(k, label) for k, label in (("yaw_err_deg", "yaw error deg"), ("height_err_mm", "height error mm"))
-            if any(r[k] for r in pooled)]
-    lines = ["Errors at the close per episode, pooled over the replicates (TCP vs object; episodes whose gripper "
-             "never closed are left out): median and 90th percentile of all the cell's test grasps.", "",
-             "| training data | model | test | " + " | ".join(f"{label} median (p90) | episodes" for _, label in cols) + " |",
-             "|---|---|---|" + "---|---|" * len(cols)]
-    for r in pooled:
-        cells = [cfg.dataset(r["dataset"]).display, cfg.model(r["model"]).display, cfg.test(r["test"]).display]
-        for k, _ in cols:
-            e = r[k]
-            cells += [f"{e['median']:.1f} ({e['p90']:.1f})", str(e["n"])] if e else ["–", "0"]
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines + [""]
-
-
 def aggregate_equivariance(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     """One row per (dataset, model, angle) with score summaries over replicates."""
     rows = []
@@ -239,8 +183,9 @@ def _fmt_value(v, suffix: str = "") -> str:
 
 
 def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], timing: dict | None,
-                 pooled: list[dict] | None = None) -> str:
-    """The markdown body of ``table.md`` (no top heading); ``pooled``: :func:`pooled_errors`."""
+                 pooled: list[str] | None = None) -> str:
+    """The markdown body of ``table.md`` (no top heading); ``pooled``: the lines of
+    :func:`.errors.render_pooled`, placed after the main table."""
     d_, m_, t_ = (lambda n: cfg.dataset(n).display), (lambda n: cfg.model(n).display), (lambda n: cfg.test(n).display)
     reps = cfg.replicates
     evaluation = (f"{cfg.eval_episodes} `lerobot-eval` episodes per test condition and replicate" if cfg.evaluate
@@ -308,7 +253,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         elif sources:
             lines += [f"Thesis numbers: {', '.join(sources)} (CoppeliaSim; success there = TCP inside the grasp region, "
                       "no lift, i.e. our is_reached).", ""]
-    lines += _render_pooled(cfg, pooled or [])
+    lines += pooled or []
     if eq_rows:
         lines += [
             "Map equivariance: for scene images x and a rotation g of the image plane, map(g x) against g map(x) "
@@ -377,8 +322,6 @@ __all__ = [
     "fmt_stat",
     "grasp_error_mm",
     "load_runs",
-    "pooled_errors",
     "render_table",
     "summarize",
-    "yaw_error_samples",
 ]

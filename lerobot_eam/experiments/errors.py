@@ -1,0 +1,74 @@
+"""Per-episode errors at the close (yaw in degrees, height in mm), pooled over an experiment's replicates.
+
+The run records keep every test episode's errors (:data:`~lerobot_eam.lerobot_cli.YAW_ERROR_KEYS`,
+:data:`~lerobot_eam.lerobot_cli.HEIGHT_ERROR_KEYS`); :mod:`.tables` summarises the per-replicate
+medians, this module the episodes of all replicates together (the box plots of :mod:`.plots` and the
+pooled table of the report).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lerobot_eam.experiments.config import ExperimentConfig
+from lerobot_eam.experiments.tables import _cell_runs
+from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS, YAW_ERROR_KEYS
+
+
+def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict],
+                      keys: tuple[str, ...] = YAW_ERROR_KEYS) -> dict[tuple[str, str, str], dict[str, list[float]]]:
+    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`; or
+    the episode-log errors ``keys``, e.g. :data:`HEIGHT_ERROR_KEYS`, mm), pooled over replicates;
+    episodes whose gripper never closed and runs from before the errors were logged contribute
+    nothing (a cell without any is left out)."""
+    out = {}
+    for d in cfg.datasets:
+        for m in cfg.models:
+            cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
+            for t in cfg.tests_for(d.name) if cfg.evaluate else []:
+                evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
+                pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in keys}
+                if any(pooled.values()):
+                    out[(d.name, m.name, t.name)] = pooled
+    return out
+
+
+def pooled_errors(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
+    """Per (dataset, model, test): the TCP's yaw error (degrees) and, where the test varies the object's
+    size, height error (mm) at the close, every episode of every replicate pooled (the median of all
+    the replicates x episodes test grasps, which the per-replicate medians of :func:`aggregate` do not
+    give). Each error: ``{"n", "median", "p90"}``, or None where no episode logged it."""
+    yaw, height = yaw_error_samples(cfg, runs), yaw_error_samples(cfg, runs, HEIGHT_ERROR_KEYS)
+    out = []
+    for key in dict.fromkeys([*yaw, *height]):
+        d, m, t = key
+        row = {"dataset": d, "model": m, "test": t}
+        sized = cfg.test_env(d, t).varies_object_size
+        for name, values in (("yaw_err_deg", yaw.get(key, {}).get("yaw_error_deg")),
+                             ("height_err_mm", height.get(key, {}).get("height_error_mm") if sized else None)):
+            row[name] = ({"n": len(values), "median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
+                         if values else None)
+        if row["yaw_err_deg"] or row["height_err_mm"]:
+            out.append(row)
+    return out
+
+
+def render_pooled(cfg: ExperimentConfig, pooled: list[dict]) -> list[str]:
+    if not pooled:
+        return []
+    cols = [(k, label) for k, label in (("yaw_err_deg", "yaw error deg"), ("height_err_mm", "height error mm"))
+            if any(r[k] for r in pooled)]
+    lines = ["Errors at the close per episode, pooled over the replicates (TCP vs object; episodes whose gripper "
+             "never closed are left out): median and 90th percentile of all the cell's test grasps.", "",
+             "| training data | model | test | " + " | ".join(f"{label} median (p90) | episodes" for _, label in cols) + " |",
+             "|---|---|---|" + "---|---|" * len(cols)]
+    for r in pooled:
+        cells = [cfg.dataset(r["dataset"]).display, cfg.model(r["model"]).display, cfg.test(r["test"]).display]
+        for k, _ in cols:
+            e = r[k]
+            cells += [f"{e['median']:.1f} ({e['p90']:.1f})", str(e["n"])] if e else ["–", "0"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+__all__ = ["pooled_errors", "render_pooled", "yaw_error_samples"]
