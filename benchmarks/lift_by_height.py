@@ -16,6 +16,8 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
+from lerobot_eam.lerobot_cli import EPISODE_LOG, evaluated_episodes
+
 
 def lift_by_height(exp_dir: Path, models: set[str] | None, edges_cm: list[float]) -> dict[str, dict]:
     """``{model: {"bins": [(lo, hi, episodes, lifted)], "tallest_fail_cm": float | None, "missing_logs": int}}``."""
@@ -26,15 +28,12 @@ def lift_by_height(exp_dir: Path, models: set[str] | None, edges_cm: list[float]
         if models and model not in models:
             continue
         for test in run.get("tests", {}).values():
-            log = Path(test.get("eval_dir", "")) / "episodes.jsonl"
-            if not log.exists():
+            eval_dir = Path(test.get("eval_dir", ""))
+            if not (eval_dir / EPISODE_LOG).exists():
                 out[model]["missing_logs"] += 1
                 continue
             first, last = test["seeds"]
-            for line in log.read_text().splitlines():
-                ep = json.loads(line)
-                if ep.get("seed") is None or not first <= ep["seed"] <= last:
-                    continue  # an auto-reset leftover or another evaluation's episode
+            for ep in evaluated_episodes(eval_dir, first, last - first + 1):
                 height_cm = 200.0 * ep["target_half_size_m"][2]
                 k = next((i for i in range(len(edges_cm) - 1) if height_cm < edges_cm[i + 1]), len(edges_cm) - 2)
                 out[model]["counts"][k][0] += 1

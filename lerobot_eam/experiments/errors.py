@@ -54,6 +54,7 @@ def pooled_errors(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
 
 
 def render_pooled(cfg: ExperimentConfig, pooled: list[dict]) -> list[str]:
+    """The markdown lines of :func:`pooled_errors`' table (none when no episode logged an error)."""
     if not pooled:
         return []
     cols = [(k, label) for k, label in (("yaw_err_deg", "yaw error deg"), ("height_err_mm", "height error mm"))

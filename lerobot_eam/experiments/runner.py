@@ -36,7 +36,6 @@ from lerobot_eam.experiments.plan import (
 from lerobot_eam.experiments.report import write_report
 from lerobot_eam.experiments.stages import ensure_checkpoint, ensure_dataset, ensure_eval, eval_env
 from lerobot_eam.experiments.store import (
-    invocation_key,
     machine_info,
     merge_invocations,
     read_json,
@@ -247,9 +246,7 @@ def _write_invocation(manifest_path: Path, name: str, invocation: dict) -> None:
     """Add ``invocation`` to the manifest, or replace its earlier state, also a published copy of it
     (same :func:`.store.invocation_key`)."""
     manifest = read_json(manifest_path) or {"experiment": name, "invocations": []}
-    key = invocation_key(invocation)
-    manifest["invocations"] = merge_invocations([i for i in manifest["invocations"] if invocation_key(i) != key],
-                                                [invocation])
+    manifest["invocations"] = merge_invocations(manifest["invocations"], [invocation])  # ties go to the newer
     write_json(manifest_path, manifest)
 
 
