@@ -390,6 +390,16 @@ def grasp_height_for(object_half_height_m: float) -> float:
     return max(float(object_half_height_m), MIN_GRASP_HEIGHT_M)
 
 
+def grasp_region_half_for(obj: str, object_half_size_m) -> tuple[float, float]:
+    """Half extents (along object x, y) of the grasp region of a box of those half extents, object
+    frame, metres: the top face inset by 5 mm, along a rectangle's long axis also by the finger
+    half-width (1 cm), so that both fingers land on the object. ``obj`` is ``"cube"`` or ``"rect"``."""
+    hx, hy = float(object_half_size_m[0]), float(object_half_size_m[1])
+    if obj == "rect":
+        return hx - 0.01, hy - 0.005
+    return hx - 0.005, hy - 0.005
+
+
 def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
     """The env config a dataset was generated with, from its :data:`GENERATION_FILE`.
 
@@ -425,6 +435,7 @@ __all__ = [
     "GraspSchedule",
     "PandaGraspConfig",
     "grasp_height_for",
+    "grasp_region_half_for",
     "image_key",
     "recorded_env_config",
 ]

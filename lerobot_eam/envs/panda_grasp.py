@@ -24,6 +24,7 @@ from lerobot_eam.envs.configuration import (  # noqa: E402
     WRIST_CAMERA,
     PandaGraspConfig,
     grasp_height_for,
+    grasp_region_half_for,
 )
 from lerobot_eam.envs.ik import TcpIK, tcp_rotation  # noqa: E402
 from lerobot_eam.envs.scene import (  # noqa: E402
@@ -513,14 +514,11 @@ class PandaGraspEnv(gym.Env):
     def grasp_region_half_m(self) -> tuple[float, float]:
         """Half extents (along object x, y) of the target's grasp region, object frame, metres.
 
-        The region a TCP must be inside for the thesis' "reached" metric: the top face inset by
-        5 mm (along the long axis of a rectangle also by the finger half-width, 1 cm), so that
-        both fingers land on the object. Of this episode's target (:attr:`target_half_size_m`).
+        The region a TCP must be inside for the thesis' "reached" metric
+        (:func:`~lerobot_eam.envs.configuration.grasp_region_half_for`), of this episode's target
+        (:attr:`target_half_size_m`).
         """
-        hx, hy, _ = self._target_half_size_m
-        if self.config.object == "rect":
-            return hx - 0.01, hy - 0.005
-        return hx - 0.005, hy - 0.005
+        return grasp_region_half_for(self.config.object, self._target_half_size_m)
 
     @property
     def target_half_size_m(self) -> np.ndarray:
