@@ -5,6 +5,7 @@ Every figure is saved through :func:`lerobot_eam.viz.save_figure` (headless back
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -82,24 +83,34 @@ def plot_height_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> P
 
 
 def _plot_error_boxes(cfg: ExperimentConfig, samples: dict, rows: tuple, path: Path, reference, title: str) -> Path | None:
-    """Per-episode error boxes: one panel per (row key, test), one box per (training data, model);
-    ``reference(test_env) -> (value, label)`` is the dashed line."""
+    """Per-episode error boxes: one panel per (row key, test); x = training data, one coloured box per
+    model (legend below), as the bars of :func:`plot_rates`; ``reference(test_env) -> (value, label)``
+    is the dashed line."""
     if not samples:
         return None
-    cells = [(d, m) for d in cfg.datasets for m in cfg.models]
-    fig, axes = plt.subplots(2, len(cfg.tests), figsize=(max(2.8, 0.5 * len(cells) + 1.2) * len(cfg.tests) + 0.6, 5.6),
-                             squeeze=False, sharey="row")
+    models, datasets = cfg.models, cfg.datasets
+    width = 0.8 / len(models)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    # Wide enough for a two-column legend of long model names under the panels.
+    fig_w = max(6.0, (0.8 + 0.45 * len(datasets) * len(models)) * len(cfg.tests) + 0.6)
+    fig, axes = plt.subplots(2, len(cfg.tests), figsize=(fig_w, 6.0), squeeze=False, sharey="row")
     for col, t in enumerate(cfg.tests):
-        ref, ref_label = reference(cfg.test_env(cfg.datasets[0].name, t.name))
+        ref, ref_label = reference(cfg.test_env(datasets[0].name, t.name))
         for row, (key, ylabel) in enumerate(rows):
             ax = axes[row, col]
-            data = [samples.get((d.name, m.name, t.name), {}).get(key, []) for d, m in cells]
-            # An empty cell keeps its slot (a zero-width box is not drawn), so boxes line up with labels.
-            ax.boxplot([v if v else [float("nan")] for v in data], widths=0.6, showfliers=True)
+            for j, m in enumerate(models):
+                data = [samples.get((d.name, m.name, t.name), {}).get(key, []) for d in datasets]
+                # An empty cell keeps its slot (a box of NaN is not drawn), so boxes line up with the data.
+                boxes = ax.boxplot([v if v else [float("nan")] for v in data], widths=width * 0.8, patch_artist=True,
+                                   positions=[i - 0.4 + width * (j + 0.5) for i in range(len(datasets))],
+                                   manage_ticks=False, flierprops={"markersize": 3}, medianprops={"color": "black"})
+                for box in boxes["boxes"]:
+                    box.set_facecolor(colors[j % len(colors)])
+                    box.set_alpha(0.75)
             ax.axhline(ref, ls="--", color="red", lw=1, label=ref_label)
-            ax.set_xticks(range(1, len(cells) + 1))
-            ax.set_xticklabels([f"{d.display}\n{m.display}" if len(cfg.datasets) > 1 else m.display for d, m in cells],
-                               fontsize=7, rotation=15)
+            ax.set_xticks(range(len(datasets)))
+            ax.set_xticklabels([d.display for d in datasets], fontsize=7)
+            ax.set_xlim(-0.5, len(datasets) - 0.5)
             ax.set_ylim(bottom=0)
             ax.grid(axis="y", alpha=0.3)
             if row == 0:
@@ -107,8 +118,11 @@ def _plot_error_boxes(cfg: ExperimentConfig, samples: dict, rows: tuple, path: P
             if col == 0:
                 ax.set_ylabel(ylabel, fontsize=8)
     axes[0, -1].legend(fontsize=7)
-    fig.suptitle(f"{cfg.title}: {title}", fontsize=8)
-    return save_figure(fig, path, dpi=100)
+    handles = [plt.Rectangle((0, 0), 1, 1, facecolor=colors[j % len(colors)], alpha=0.75) for j in range(len(models))]
+    legend_rows = (len(models) + 1) // 2
+    fig.legend(handles, [m.display for m in models], fontsize=7, loc="lower center", ncol=2)
+    fig.suptitle("\n".join(textwrap.wrap(f"{cfg.title}: {title}", int(14 * fig_w))), fontsize=8)
+    return save_figure(fig, path, dpi=100, rect=(0, 0.03 + 0.035 * legend_rows, 1, 1))
 
 
 def plot_equivariance(cfg: ExperimentConfig, eq_rows: list[dict], path: Path) -> Path:
