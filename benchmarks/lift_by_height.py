@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
 
-from lerobot_eam.envs.configuration import PandaGraspConfig, grasp_region_half_for
+from lerobot_eam.envs.configuration import PandaGraspConfig, grasp_region_half_for, object_frame_offset_m
 from lerobot_eam.lerobot_cli import EPISODE_LOG, evaluated_episodes
 
 MISS_CAUSES = ("yaw", "across", "along", "other")
@@ -41,7 +40,7 @@ def _episodes(exp_dir: Path, models: set[str] | None, missing: dict[str, int]) -
         if models and model not in models:
             continue
         cell = f"{run['dataset']['name']} {model}"
-        env = {**run["dataset"]["spec"].get("env", {})}
+        env = run["dataset"]["spec"].get("env", {})
         for test in run.get("tests", {}).values():
             eval_dir = Path(test.get("eval_dir", ""))
             if not (eval_dir / EPISODE_LOG).exists():
@@ -56,9 +55,7 @@ def miss_cause(env: dict, ep: dict) -> str:
     """Why an episode was not ``is_reached`` (one of :data:`MISS_CAUSES`, see the module docstring)."""
     if ep["yaw_error_deg"] > env.get("yaw_tolerance_deg", PandaGraspConfig.yaw_tolerance_deg):
         return "yaw"
-    x, y, yaw = ep["target_pose"]
-    dx, dy = ep["tcp_xy_at_close"][0] - x, ep["tcp_xy_at_close"][1] - y
-    u, v = math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy
+    u, v = object_frame_offset_m(*ep["tcp_xy_at_close"], *ep["target_pose"])
     gx, gy = grasp_region_half_for(env.get("object", PandaGraspConfig.object), ep["target_half_size_m"])
     return "across" if abs(v) > gy else "along" if abs(u) > gx else "other"
 

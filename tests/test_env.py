@@ -9,7 +9,7 @@ import pytest
 from conftest import red_mask
 
 import lerobot_eam  # noqa: F401  (registers the gym id)
-from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.configuration import PandaGraspConfig, grasp_region_half_for, object_frame_offset_m
 from lerobot_eam.envs.panda_grasp import NOT_CLOSED, PandaGraspEnv
 
 # Cube centres at the workspace centre and near each corner (the 4 cm cube must fit inside).
@@ -126,6 +126,18 @@ def test_is_aimed_judges_the_commanded_grasp_point_and_yaw_not_where_the_arm_end
     if yaw_rad == 0.0:
         assert info["cmd_yaw_error_deg"] == pytest.approx(90.0)
         assert info["is_reached"] is False  # the open fingers (8 cm) cannot straddle its 9 cm side
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 35.0, -120.0])
+def test_offsets_from_an_object_are_in_its_own_frame_and_bounded_by_its_grasp_region(yaw_deg):
+    """A base-frame point d along a rotated object's x axis is (d, 0) in its frame, one along its y
+    axis (0, d); a rectangle's region is narrower along its long axis by the finger half-width."""
+    x, y, yaw, d = 0.5, -0.1, math.radians(yaw_deg), 0.02
+    c, s = math.cos(yaw), math.sin(yaw)
+    assert object_frame_offset_m(x + d * c, y + d * s, x, y, yaw) == pytest.approx((d, 0.0))
+    assert object_frame_offset_m(x - d * s, y + d * c, x, y, yaw) == pytest.approx((0.0, d))
+    assert grasp_region_half_for("rect", (0.045, 0.015, 0.02)) == pytest.approx((0.035, 0.010))
+    assert grasp_region_half_for("cube", (0.02, 0.02, 0.02)) == pytest.approx((0.015, 0.015))
 
 
 @pytest.mark.parametrize("object_yaw_deg", [30.0, -70.0])

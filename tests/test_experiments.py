@@ -11,7 +11,7 @@ from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.archive import restore_records
-from lerobot_eam.experiments.errors import pooled_errors, yaw_error_samples
+from lerobot_eam.experiments.errors import error_samples, pooled_errors
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
 from lerobot_eam.experiments.runner import _write_invocation
@@ -408,7 +408,7 @@ def test_runs_with_and_without_yaw_errors_aggregate_and_only_the_measured_ones_a
     (row,) = out["rows"]
     assert row["is_reached"]["n"] == 2 and row["yaw_err_deg"] == {"n": 1, "mean": 3.0, "std": 0.0, "min": 3.0, "max": 3.0}
     assert row["cmd_yaw_err_deg"]["mean"] == 2.0
-    assert yaw_error_samples(cfg, load_runs(exp)) == {("rect2", "unet", "vertical"): {"yaw_error_deg": [2.0, 4.0],
+    assert error_samples(cfg, load_runs(exp)) == {("rect2", "unet", "vertical"): {"yaw_error_deg": [2.0, 4.0],
                                                                                      "cmd_yaw_error_deg": [1.0, 3.0]}}
     table = (exp / "table.md").read_text()
     assert METRIC_LABELS["yaw_err_deg"] in table and "| 3.0 | 2.0 |" in table
@@ -448,7 +448,7 @@ def test_height_errors_of_objects_of_varied_height_get_columns_and_a_plot(tmp_pa
     assert METRIC_LABELS["height_err_mm"] in table and "| 0.2 | 0.1 |" in table  # 0.06 at one digit
     assert "| 0.2 (0.3) | 2 |" in table  # pooled height errors: median 0.2, p90 0.28
     assert exp / "height_errors.png" in out["plots"] and (exp / "height_errors.png").read_bytes()[:4] == b"\x89PNG"
-    assert yaw_error_samples(cfg, load_runs(exp), HEIGHT_ERROR_KEYS) == {
+    assert error_samples(cfg, load_runs(exp), HEIGHT_ERROR_KEYS) == {
         ("rect2", "unet", "vertical"): {"height_error_mm": [0.1, 0.3], "cmd_height_error_mm": [0.05, 0.07]}}
 
     fixed = parse_config(tiny_config("fixed"))

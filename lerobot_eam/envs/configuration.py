@@ -400,6 +400,15 @@ def grasp_region_half_for(obj: str, object_half_size_m) -> tuple[float, float]:
     return hx - 0.005, hy - 0.005
 
 
+def object_frame_offset_m(px: float, py: float, x: float, y: float, yaw: float) -> tuple[float, float]:
+    """Base-frame point (px, py) in the frame of an object at base-frame pose (x, y, yaw): its offset
+    (u along the object's x axis, v along its y axis) from the object's centre, metres, as
+    :func:`grasp_region_half_for` bounds it."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = px - x, py - y
+    return c * dx + s * dy, -s * dx + c * dy
+
+
 def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
     """The env config a dataset was generated with, from its :data:`GENERATION_FILE`.
 
@@ -437,5 +446,6 @@ __all__ = [
     "grasp_height_for",
     "grasp_region_half_for",
     "image_key",
+    "object_frame_offset_m",
     "recorded_env_config",
 ]

@@ -25,6 +25,7 @@ from lerobot_eam.envs.configuration import (  # noqa: E402
     PandaGraspConfig,
     grasp_height_for,
     grasp_region_half_for,
+    object_frame_offset_m,
 )
 from lerobot_eam.envs.ik import TcpIK, tcp_rotation  # noqa: E402
 from lerobot_eam.envs.scene import (  # noqa: E402
@@ -545,9 +546,7 @@ class PandaGraspEnv(gym.Env):
 
     def _in_grasp_region(self, px: float, py: float, x: float, y: float, yaw: float) -> bool:
         """Whether base-frame point (px, py) lies in the grasp region of an object at (x, y, yaw)."""
-        c, s = math.cos(yaw), math.sin(yaw)
-        dx, dy = px - x, py - y
-        u, v = c * dx + s * dy, -s * dx + c * dy
+        u, v = object_frame_offset_m(px, py, x, y, yaw)
         gx, gy = self.grasp_region_half_m()
         return bool(abs(u) <= gx and abs(v) <= gy)
 

@@ -11,20 +11,20 @@ from __future__ import annotations
 import numpy as np
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.tables import _cell_runs
+from lerobot_eam.experiments.tables import cell_runs
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS, YAW_ERROR_KEYS
 
 
-def yaw_error_samples(cfg: ExperimentConfig, runs: list[dict],
-                      keys: tuple[str, ...] = YAW_ERROR_KEYS) -> dict[tuple[str, str, str], dict[str, list[float]]]:
-    """Per (dataset, model, test): every episode's yaw errors (degrees, :data:`YAW_ERROR_KEYS`; or
-    the episode-log errors ``keys``, e.g. :data:`HEIGHT_ERROR_KEYS`, mm), pooled over replicates;
-    episodes whose gripper never closed and runs from before the errors were logged contribute
-    nothing (a cell without any is left out)."""
+def error_samples(cfg: ExperimentConfig, runs: list[dict],
+                  keys: tuple[str, ...] = YAW_ERROR_KEYS) -> dict[tuple[str, str, str], dict[str, list[float]]]:
+    """Per (dataset, model, test): every episode's errors at the close under each of ``keys`` (the
+    yaw errors in degrees, :data:`YAW_ERROR_KEYS`, or the height errors in mm,
+    :data:`HEIGHT_ERROR_KEYS`), pooled over replicates; episodes whose gripper never closed and runs
+    from before the errors were logged contribute nothing (a cell without any is left out)."""
     out = {}
     for d in cfg.datasets:
         for m in cfg.models:
-            cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
+            cell = cell_runs(runs, d.name, m.name, cfg.replicates)
             for t in cfg.tests_for(d.name) if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
                 pooled = {k: [float(v) for e in evals for v in (e.get(k) or []) if v is not None] for k in keys}
@@ -38,7 +38,7 @@ def pooled_errors(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     size, height error (mm) at the close, every episode of every replicate pooled (the median of all
     the replicates x episodes test grasps, which the per-replicate medians of :func:`aggregate` do not
     give). Each error: ``{"n", "median", "p90"}``, or None where no episode logged it."""
-    yaw, height = yaw_error_samples(cfg, runs), yaw_error_samples(cfg, runs, HEIGHT_ERROR_KEYS)
+    yaw, height = error_samples(cfg, runs), error_samples(cfg, runs, HEIGHT_ERROR_KEYS)
     out = []
     for key in dict.fromkeys([*yaw, *height]):
         d, m, t = key
@@ -72,4 +72,4 @@ def render_pooled(cfg: ExperimentConfig, pooled: list[dict]) -> list[str]:
     return lines + [""]
 
 
-__all__ = ["pooled_errors", "render_pooled", "yaw_error_samples"]
+__all__ = ["error_samples", "pooled_errors", "render_pooled"]

@@ -11,7 +11,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.errors import yaw_error_samples
+from lerobot_eam.experiments.errors import error_samples
 from lerobot_eam.experiments.tables import METRIC_LABELS
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS
 from lerobot_eam.viz import save_figure
@@ -65,7 +65,7 @@ def plot_yaw_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> Path
     test, one box per (training data, model); top row the TCP's error, bottom row the commanded
     one; the dashed line is the test env's ``yaw_tolerance_deg``. None when no run carries yaw errors."""
     rows = (("yaw_error_deg", "TCP yaw error deg"), ("cmd_yaw_error_deg", "commanded yaw error deg"))
-    return _plot_error_boxes(cfg, yaw_error_samples(cfg, runs), rows, path,
+    return _plot_error_boxes(cfg, error_samples(cfg, runs), rows, path,
                              lambda env: (env.yaw_tolerance_deg, f"tolerance {env.yaw_tolerance_deg:g} deg"),
                              "yaw error at the close per episode (mod the grasp symmetry), all replicates")
 
@@ -77,7 +77,7 @@ def plot_height_errors(cfg: ExperimentConfig, runs: list[dict], path: Path) -> P
     if not any(cfg.test_env(d.name, t.name).varies_object_size for d in cfg.datasets for t in cfg.tests):
         return None
     rows = (("height_error_mm", "TCP height error mm"), ("cmd_height_error_mm", "commanded height error mm"))
-    return _plot_error_boxes(cfg, yaw_error_samples(cfg, runs, HEIGHT_ERROR_KEYS), rows, path,
+    return _plot_error_boxes(cfg, error_samples(cfg, runs, HEIGHT_ERROR_KEYS), rows, path,
                              lambda env: (HEIGHT_ERROR_GOAL_MM, f"{HEIGHT_ERROR_GOAL_MM:g} mm"),
                              "height error at the close per episode, all replicates")
 

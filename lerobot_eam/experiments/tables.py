@@ -101,7 +101,8 @@ def load_runs(exp_dir: Path) -> list[dict]:
     return runs
 
 
-def _cell_runs(runs: list[dict], dataset: str, model: str, replicates: int) -> list[dict]:
+def cell_runs(runs: list[dict], dataset: str, model: str, replicates: int) -> list[dict]:
+    """The finished runs of one (dataset, model) cell, its first ``replicates`` replicates, in replicate order."""
     return sorted(
         (r for r in runs if r["dataset"]["name"] == dataset and r["model"]["name"] == model and r["replicate"] < replicates),
         key=lambda r: r["replicate"],
@@ -113,7 +114,7 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     rows = []
     for d in cfg.datasets:
         for m in cfg.models:
-            cell = _cell_runs(runs, d.name, m.name, cfg.replicates)
+            cell = cell_runs(runs, d.name, m.name, cfg.replicates)
             for t in cfg.tests_for(d.name) if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
                 refs = {k: cfg.thesis_value(d.name, m.name, t.name, k) for k in METRICS}
@@ -151,7 +152,7 @@ def aggregate_equivariance(cfg: ExperimentConfig, runs: list[dict]) -> list[dict
     rows = []
     for d in cfg.datasets:
         for m in cfg.models:
-            cell = [r for r in _cell_runs(runs, d.name, m.name, cfg.replicates) if "equivariance" in r.get("analysis", {})]
+            cell = [r for r in cell_runs(runs, d.name, m.name, cfg.replicates) if "equivariance" in r.get("analysis", {})]
             if not cell:
                 continue
             for angle in cell[0]["analysis"]["equivariance"]["scores"]:
@@ -319,6 +320,7 @@ __all__ = [
     "METRIC_LABELS",
     "aggregate",
     "aggregate_equivariance",
+    "cell_runs",
     "fmt_stat",
     "grasp_error_mm",
     "load_runs",
