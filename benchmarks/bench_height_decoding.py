@@ -10,7 +10,7 @@ env: the generation record of its training dataset, read from ``train_config.jso
 against the object's grasp height (``env.grasp_height_now()``, the expert's), the median and 90th
 percentile of |error| (mm) of
 
-* ``depth``: :func:`lerobot_eam.maps.grasp_height_from_top` of the depth image at the peak pixel
+* ``depth``: :func:`lerobot_eam.policies.eam.decode.grasp_height_from_top` of the depth image at the peak pixel
   (nothing learned: the expert's rule applied to the height the camera measures there), and
 * ``learned``: the backbone's height channel at the peak pixel,
 
@@ -34,7 +34,7 @@ from tqdm import tqdm  # noqa: E402
 
 from lerobot_eam.envs.configuration import HOME_CAMERA, HOME_DEPTH_CAMERA, recorded_env_config  # noqa: E402
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv  # noqa: E402
-from lerobot_eam.maps import decode_height, peak_cells  # noqa: E402
+from lerobot_eam.policies.eam.decode import decode_height, peak_cells  # noqa: E402
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy  # noqa: E402
 
 

@@ -16,8 +16,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.random_utils import set_seed
 
 from lerobot_eam.backbones import make_backbone
-from lerobot_eam.maps import eam_loss, make_target_maps
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.maps import eam_loss, make_target_maps
 from lerobot_eam.policies.eam.modeling_eam import prior_logit
 
 

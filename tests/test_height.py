@@ -23,16 +23,9 @@ from lerobot_eam.envs.configuration import (
 from lerobot_eam.envs.lerobot_env import DepthImagesStep, EamPandaEnvConfig
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.errors import InvalidConfigError
-from lerobot_eam.maps import (
-    LEARNED_HEIGHT_UNIT_M,
-    decode_height,
-    grasp_height_from_top,
-    height_loss,
-    make_orientation_targets,
-    peak_cells,
-    target_pixels,
-)
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.decode import LEARNED_HEIGHT_UNIT_M, decode_height, grasp_height_from_top, peak_cells
+from lerobot_eam.policies.eam.maps import height_loss, make_orientation_targets, target_pixels
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
 from lerobot_eam.workspace import Workspace
 

@@ -1,4 +1,4 @@
-"""Specifications of target maps, losses and decoding (lerobot_eam.maps)."""
+"""Specifications of target maps, losses and decoding (lerobot_eam.policies.eam.maps and .decode)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lerobot_eam.maps import (
+from lerobot_eam.policies.eam.decode import decode_map, decode_pixel
+from lerobot_eam.policies.eam.maps import (
     FAR_SCALE,
     NEIGHBOUR_VALUE,
-    decode_map,
-    decode_pixel,
     eam_loss,
     gradient_map,
     make_target_maps,

@@ -16,8 +16,9 @@ from lerobot_eam.backbones.orientation import bin_action, transform_angle_map
 from lerobot_eam.envs.configuration import GENERATION_FILE, GraspSchedule, PandaGraspConfig
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.errors import InvalidConfigError
-from lerobot_eam.maps import angle_weights, decode_grasp, make_orientation_targets
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.decode import decode_grasp
+from lerobot_eam.policies.eam.maps import angle_weights, make_orientation_targets
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
 from lerobot_eam.workspace import Workspace
 

@@ -9,8 +9,8 @@ import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.envs.configuration import GraspSchedule
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.errors import InvalidConfigError
-from lerobot_eam.maps import eam_loss, make_orientation_targets, make_target_maps
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.maps import eam_loss, make_orientation_targets, make_target_maps
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy, prior_logit
 from lerobot_eam.policies.eam.processor_eam import make_eam_pre_post_processors
 

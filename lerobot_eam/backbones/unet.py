@@ -17,7 +17,7 @@ has ``base_width * 2**l * |G|`` channels. Defaults give every backbone 16 channe
 level (plain 16; C2 8 fields; C4 and D2 4; C8 and D4 2; D8 and C16 1), i.e. equal activation sizes
 and compute per layer, while a G-CNN has about |G| times fewer parameters (weight sharing).
 
-Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot_eam.maps`). With
+Output: raw logits, no sigmoid; the argmax is the grasp pixel (see :mod:`lerobot_eam.policies.eam.decode`). With
 ``num_angles = K`` the output has K channels, one per grasp angle over [0, 180) deg, and the argmax
 over (angle, pixel) is the grasp; a G-CNN's angle axis is equivariant too (:mod:`.orientation`).
 Exact equivariance to 90-degree rotations needs square inputs (H == W); mirrors hold on any

@@ -96,7 +96,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         loss: ``"peak_l1_mse"`` (default: the thesis' L1 + MSE averaged separately over the
             target's peak block and the rest, so the peak, and with ``predict_yaw`` the angle
             profile at the grasp pixel, weighs as much as the broad ramp:
-            :func:`lerobot_eam.maps.eam_loss`), ``"l1_mse"`` (thesis Eq. 7.7, one mean over the
+            :func:`lerobot_eam.policies.eam.maps.eam_loss`), ``"l1_mse"`` (thesis Eq. 7.7, one mean over the
             map; RESULTS.md, "Accuracy on sample sizes", shows trainings it left without a peak)
             or ``"softmax_ce"`` (image-wide softmax, Transporter).
         predict_yaw: decode the grasp yaw from the map's angle axis (thesis 9.2). ``False`` keeps
@@ -106,7 +106,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             :mod:`lerobot_eam.backbones.orientation`.
         angle_target: the target over the bins, ``"linear"`` (the two bins around the label's
             angle, weighted by closeness: decoding recovers the angle between bins) or
-            ``"one_hot"`` (the nearest bin), :func:`lerobot_eam.maps.angle_weights`.
+            ``"one_hot"`` (the nearest bin), :func:`lerobot_eam.policies.eam.maps.angle_weights`.
         grasp_yaw_period_deg: the objects' grasp symmetry, degrees (180 for a rectangle, 90 for a
             cube): every symmetric copy of the label's yaw is a target, and decoded yaws are
             reduced to the one nearest 0. ``None`` (default): the training dataset's object (its
@@ -135,7 +135,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             chosen pixel (``height_source``) instead of the fixed ``grasp_height_m``.
         depth_key: the depth feature, default the home view's (``observation.images.top_home_depth``).
         height_source: with ``use_depth``, how the grasp height is decoded at the chosen pixel
-            (:func:`lerobot_eam.maps.decode_height`): ``"depth"`` (default: the mid height of the
+            (:func:`lerobot_eam.policies.eam.decode.decode_height`): ``"depth"`` (default: the mid height of the
             object top the depth image shows there, never below the table clearance: the expert's
             own rule, nothing learned) or ``"learned"`` (an extra invariant output channel of the
             backbone regressed to the label's height; RESULTS.md compares the two).
@@ -190,7 +190,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         from lerobot_eam.backbones import from_name
         from lerobot_eam.backbones.layers import PADDING_MODES
         from lerobot_eam.backbones.orientation import check_num_angles
-        from lerobot_eam.maps import ANGLE_TARGETS, HEIGHT_SOURCES
+
+        from .decode import HEIGHT_SOURCES
+        from .maps import ANGLE_TARGETS
 
         if self.label_key == LEGACY_LABEL_KEY:
             # The dataset feature is dropped by LeRobot's batch converter; `action` holds the same x, y.

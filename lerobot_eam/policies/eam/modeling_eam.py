@@ -14,22 +14,11 @@ from torch import Tensor, nn
 
 from lerobot_eam.backbones import make_backbone
 from lerobot_eam.envs.schedule import schedule_action
-from lerobot_eam.maps import (
-    LEARNED_HEIGHT_UNIT_M,
-    angle_scores,
-    angle_weights,
-    decode_grasp,
-    decode_height,
-    decode_map,
-    eam_loss,
-    height_loss,
-    make_orientation_targets,
-    make_target_maps,
-    peak_cells,
-)
 from lerobot_eam.policies.images import metre_depth, unit_float_images
 
 from .configuration_eam import DEPTH_UNIT_HINT, MAX_DEPTH_M, EAMConfig
+from .decode import LEARNED_HEIGHT_UNIT_M, angle_scores, decode_grasp, decode_height, decode_map, peak_cells
+from .maps import angle_weights, eam_loss, height_loss, make_orientation_targets, make_target_maps
 
 logger = logging.getLogger(__name__)
 
