@@ -2,12 +2,13 @@
 
 Use :func:`make_backbone` (``"unet"``, ``"C4"``, ``"C8"``, ``"D4"``, ...); see
 :mod:`lerobot_eam.backbones.unet` for the topology and widths, :mod:`.layers` for the G-CNN layers
-and their exactness, :mod:`.groups` for the group conventions.
+and their exactness, :mod:`.steerable` for their filter bases, :mod:`.antialias` for the
+anti-aliasing layers, :mod:`.groups` for the group conventions.
 """
 
+from .antialias import BlurPool2d, LowPass2d, SiLULowPass, binomial_kernel
 from .groups import Group, from_name
 from .layers import (
-    BlurPool2d,
     ChannelBlockPool,
     EquivariantModule,
     FieldMaxPool2d,
@@ -17,13 +18,9 @@ from .layers import (
     GroupConv,
     GroupPool,
     LiftingConv,
-    LowPass2d,
-    SiLULowPass,
-    binomial_kernel,
     export_module,
-    group_filter_basis,
-    steerable_basis,
 )
+from .steerable import group_filter_basis, steerable_basis
 from .unet import EAMBackbone, count_parameters, default_base_width, describe_backbone, make_backbone
 
 __all__ = [

@@ -6,33 +6,8 @@ Tensors between regular layers are plain ``(B, fields * |G|, H, W)`` tensors, fi
 ``f(g . x) == g . f(x)``, where ``g .`` on a regular tensor permutes each field's group axis by
 the regular representation and moves the pixels (:meth:`Group.transform_regular`).
 
-Filters: for an output field, the filter used by the channel of element ``h`` is ``h`` applied
-spatially to the field's base filter (and, for group convs, to its group axis), so
-``conv(g.x, h.psi) = g.conv(x, g^-1 h.psi)`` gives equivariance.
-
-* Groups whose rotations are all multiples of 90 degrees (C1, C2, C4, D1, D2, D4) use free
-  ``k x k`` filters transformed with ``torch.rot90`` / ``torch.flip``: a pure permutation of filter
-  taps, so the layers are exactly equivariant (up to float summation order, ~1e-7 relative) on
-  square inputs with 'same' zero padding.
-* Other groups (C8's 45 degrees, C3, C6, ...) use a *steerable* basis: each filter is a linear
-  combination of Gaussian rings times circular harmonics, ``exp(-(|p| - rho)^2 / 2 sigma^2) *
-  {cos, sin}(m phi)`` inside the disk ``|p| <= (k-1)/2 + 0.5``, ``rho = 0..(k-1)/2`` px,
-  ``sigma = 0.6`` px, ``m <= rho + 1`` (``m = 0`` only at the centre): 6 functions for 3x3, 13 for 5x5. A rotated filter is the same continuous
-  function evaluated at rotated coordinates, so any angle is computed analytically rather than
-  by interpolating taps; the band limit keeps the sampled functions close to their continuous
-  versions, which is what makes the 45-degree rotation meaningful on a 3x3 grid. This was chosen
-  over bilinear interpolation of free filters because interpolation low-passes the rotated
-  filters (rotated and unrotated copies would differ in smoothness, a systematic error), and
-  because rotations then compose exactly (45 + 45 = 90 by construction). To keep the 90-degree
-  subgroup exact, an element rotating by ``q * 90 + residual`` is built as ``rot90^q`` of the
-  basis rotated analytically by the residual only; hence C8's 90-degree rotations are exactly
-  equivariant and only the 45-degree ones are approximate (the input's own rotation is not a grid
-  operation anyway). Mirrors in D_n with n not in {1, 2, 4} are evaluated analytically as well
-  (equal to the grid flip up to float64 rounding). A shallow C8 stack (lift, ReLU, group conv) is
-  close to equivariant at 45 degrees and far closer than plain convs with the same channels
-  (``tests/test_backbones.py`` asserts the bound); every further ReLU adds frequencies that a 3x3
-  grid cannot rotate, so the error of deep stacks grows unless the features are low-passed (see the
-anti-aliasing layers below and :mod:`lerobot_eam.backbones.unet`).
+Filters: each conv's base filters are free ``k x k`` taps or a steerable basis
+(:mod:`lerobot_eam.backbones.steerable`, which also states their exactness).
 
 Exactness of the other layers under rotations by multiples of 90 degrees and mirrors:
 
@@ -42,19 +17,8 @@ Exactness of the other layers under rotations by multiples of 90 degrees and mir
   itself); on odd sizes the last row/column is dropped asymmetrically, so it refuses them;
 * :class:`FieldUpsample` x2: nearest is exact; bilinear with ``align_corners=False`` is exact up to
   float rounding (its sampling positions and border clamping are mirror symmetric);
-* the anti-aliasing layers :class:`BlurPool2d` (binomial blur at stride 2, sampled at the 2x2
-  cell centres ``2 i + 0.5``, even H, W only), :class:`LowPass2d` and :class:`SiLULowPass`:
-  separable binomial kernels are D4-symmetric and the padding is symmetric, so exact (up to
-  float summation order) for every element, like the max pool.
-
-Anti-aliasing is what makes deep C8 stacks useful at 45 degrees: a 2x2 max pool and a ReLU pass
-frequencies above the (coarse) grid's Nyquist limit, which alias into patterns no grid filter can
-rotate by 45 degrees. Blurring before sub-sampling (Zhang 2019; escnn's
-``PointwiseMaxPoolAntialiased`` / ``PointwiseAvgPoolAntialiased`` do the same with a Gaussian), a
-smooth activation (SiLU: a ReLU's kink is what creates the harmonics, cf. the alias-free
-generators of Karras et al. 2021) and a low-pass after the activations of the coarse levels
-remove most of it. Binomial kernels were chosen over truncated Gaussians of similar width because
-they are short, exactly symmetric and sum to one in float32.
+* the anti-aliasing layers (:mod:`lerobot_eam.backbones.antialias`): exact for every element,
+  like the max pool.
 
 Every module has ``export()`` returning an equivalent plain torch module (an ``nn.Conv2d`` with
 the expanded weight, an ``nn.BatchNorm2d`` with repeated statistics, ...), in eval mode, for
@@ -73,101 +37,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from .groups import Group
+from .steerable import FilterBasis, check_kernel_size, group_filter_basis, resolve_basis
 
-FilterBasis = Literal["auto", "free", "steerable"]
-
-RING_SIGMA_PX = 0.6
-
-
-# ---------------------------------------------------------------------------------------------
-# steerable basis
-# ---------------------------------------------------------------------------------------------
-def _basis_spec(kernel_size: int) -> list[tuple[float, int, str]]:
-    """(ring radius px, frequency m, 'cos' | 'sin') for every basis function."""
-    spec: list[tuple[float, int, str]] = [(0.0, 0, "cos")]
-    for rho in range(1, (kernel_size - 1) // 2 + 1):
-        spec.append((float(rho), 0, "cos"))
-        for m in range(1, rho + 2):
-            spec += [(float(rho), m, "cos"), (float(rho), m, "sin")]
-    return spec
-
-
-def _sample_basis_raw(kernel_size: int, angle_rad: float, mirror: bool) -> torch.Tensor:
-    """Unnormalised basis functions evaluated at ``g^-1 p`` for ``g = r_angle s^mirror``, float64 (nb, k, k)."""
-    c = (kernel_size - 1) / 2
-    idx = torch.arange(kernel_size, dtype=torch.float64)
-    # Cartesian filter coordinates with u to the right and v up, so that positive angles are
-    # counter-clockwise as displayed, like torch.rot90(k=1).
-    v, u = torch.meshgrid(c - idx, idx - c, indexing="ij")
-    cos_a, sin_a = math.cos(angle_rad), math.sin(angle_rad)
-    u, v = cos_a * u + sin_a * v, -sin_a * u + cos_a * v  # R(-angle) p
-    if mirror:
-        u = -u  # s = mirror along the width axis (torch.flip(dims=(-1,)))
-    radius = torch.sqrt(u * u + v * v)
-    phi = torch.atan2(v, u)
-    inside = radius <= c + 0.5 + 1e-9
-    out = []
-    for rho, m, kind in _basis_spec(kernel_size):
-        ring = torch.exp(-((radius - rho) ** 2) / (2 * RING_SIGMA_PX**2))
-        if m == 0:
-            harmonic = torch.ones_like(phi)
-        else:
-            harmonic = torch.cos(m * phi) if kind == "cos" else torch.sin(m * phi)
-            # The angle is undefined at the centre; a continuous m > 0 harmonic vanishes there.
-            harmonic = torch.where(radius < 1e-9, torch.zeros_like(phi), harmonic)
-        out.append(torch.where(inside, ring * harmonic, torch.zeros_like(phi)))
-    return torch.stack(out)
-
-
-def steerable_basis(kernel_size: int, angle_rad: float = 0.0, mirror: bool = False) -> torch.Tensor:
-    """The steerable filter basis transformed by ``r_angle s^mirror``, shape (nb, k, k), float64.
-
-    Each function has unit L2 norm in the canonical orientation; transformed versions reuse the
-    same constants (so they are exactly the transformed continuous functions, sampled). A
-    rotation by ``pi / 2`` agrees with ``torch.rot90(basis, 1, (-2, -1))`` and ``mirror=True`` with
-    ``torch.flip(basis, (-1,))`` up to float64 rounding.
-    """
-    _check_kernel_size(kernel_size)
-    norms = _sample_basis_raw(kernel_size, 0.0, False).flatten(1).norm(dim=1)
-    return _sample_basis_raw(kernel_size, angle_rad, mirror) / norms[:, None, None]
-
-
-def group_filter_basis(group: Group, kernel_size: int) -> torch.Tensor:
-    """Basis transformed by each group element, (|G|, nb, k, k) float32.
-
-    Element ``(k, f)`` rotating by ``q * 90 deg + residual`` is ``rot90^q`` of the basis transformed
-    analytically by ``r_residual s^f``, so the 90-degree rotations relate exactly (bitwise) by
-    ``torch.rot90``.
-    """
-    out = []
-    for g in group.elements:
-        q, residual = group.split_rotation(g)
-        b = steerable_basis(kernel_size, 2 * math.pi * residual / group.n, mirror=bool(g[1]))
-        out.append(torch.rot90(b.float(), q, dims=(-2, -1)))
-    return torch.stack(out).contiguous()
-
-
+# How a 'same' padding fills the border, as ``nn.Conv2d`` names it; all commute with the square's
+# rotations and flips.
 PADDING_MODES = ("zeros", "reflect", "replicate", "circular")
 
 
 def check_padding_mode(padding_mode: str) -> None:
+    """Refuse a padding mode not in :data:`PADDING_MODES`."""
     if padding_mode not in PADDING_MODES:
         raise ValueError(f"padding_mode must be one of {PADDING_MODES}, got {padding_mode!r}")
-
-
-def _check_kernel_size(kernel_size: int) -> None:
-    if not isinstance(kernel_size, int) or kernel_size < 1 or kernel_size % 2 == 0:
-        raise ValueError(f"kernel_size must be an odd positive int (3, 5, ...) for 'same' padding, got {kernel_size!r}")
-
-
-def _resolve_basis(group: Group, basis: FilterBasis) -> str:
-    if basis == "auto":
-        return "free" if group.all_exact else "steerable"
-    if basis == "free" and not group.all_exact:
-        raise ValueError(f"free filters need all rotations of {group.name} to be multiples of 90 deg; use 'steerable'")
-    if basis not in ("free", "steerable"):
-        raise ValueError(f"basis must be 'auto', 'free' or 'steerable', got {basis!r}")
-    return basis
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,7 +96,7 @@ class _GroupConvBase(EquivariantModule):
         padding_mode: str = "zeros",
     ) -> None:
         super().__init__()
-        _check_kernel_size(kernel_size)
+        check_kernel_size(kernel_size)
         check_padding_mode(padding_mode)
         self.padding_mode = padding_mode
         if in_channels < 1 or out_fields < 1:
@@ -226,7 +106,7 @@ class _GroupConvBase(EquivariantModule):
         self.group = group
         self.kernel_size = kernel_size
         self.out_fields = out_fields
-        self.basis = _resolve_basis(group, basis)
+        self.basis = resolve_basis(group, basis)
         if self.basis == "free":
             self.weight = nn.Parameter(torch.empty(*lead_shape, kernel_size, kernel_size))
             std = math.sqrt(2.0 / (fan_in_channels * kernel_size**2))
@@ -486,103 +366,3 @@ class FieldUpsample(nn.Upsample):
 
     def export(self) -> nn.Upsample:
         return nn.Upsample(scale_factor=2, mode=self.mode, align_corners=self.align_corners).eval()
-
-
-# ---------------------------------------------------------------------------------------------
-# anti-aliasing (plain torch; D4-symmetric kernels, so exact under rot90 and mirrors)
-# ---------------------------------------------------------------------------------------------
-def binomial_kernel(taps: int) -> torch.Tensor:
-    """Normalised 1-D binomial kernel (row ``taps - 1`` of Pascal's triangle), float32: a sampled Gaussian
-    of variance ``(taps - 1) / 4`` px^2 whose separable 2-D product is symmetric under the square's
-    rotations and flips."""
-    if not isinstance(taps, int) or taps < 2:
-        raise ValueError(f"a binomial kernel needs an int >= 2 taps, got {taps!r}")
-    k = torch.tensor([math.comb(taps - 1, i) for i in range(taps)], dtype=torch.float32)
-    return k / k.sum()
-
-
-class _BinomialFilter(nn.Module):
-    """Depthwise binomial filter with a given stride and symmetric padding (shared machinery).
-
-    The kernel is the outer product of :func:`binomial_kernel` with itself, applied as one 2-D
-    depthwise conv: on CPU one conv call over a (taps x taps) kernel costs less than the two 1-D
-    passes of the separable form (and less than a 2x2 max pool).
-    """
-
-    def __init__(self, taps: int, stride: int, pad_px: int, padding_mode: str) -> None:
-        super().__init__()
-        check_padding_mode(padding_mode)
-        self.taps, self.stride, self.pad_px, self.padding_mode = taps, stride, pad_px, padding_mode
-        k = binomial_kernel(taps)
-        self.register_buffer("kernel", torch.outer(k, k), persistent=False)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        c = x.shape[1]
-        kernel = self.kernel.to(x.dtype).expand(c, 1, self.taps, self.taps)
-        p = self.pad_px
-        if p and self.padding_mode != "zeros":
-            x = F.pad(x, [p, p, p, p], mode=self.padding_mode)
-            p = 0
-        return F.conv2d(x, kernel, stride=self.stride, padding=p, groups=c)
-
-    def export(self) -> nn.Module:
-        return copy.deepcopy(self).eval()
-
-    def extra_repr(self) -> str:
-        return f"taps={self.taps}, stride={self.stride}, padding_mode={self.padding_mode}"
-
-
-class LowPass2d(_BinomialFilter):
-    """'Same'-size binomial low-pass per channel (odd ``taps``, default 3: ``[1, 2, 1] / 4`` per axis).
-
-    Placed after an activation it removes part of the high frequencies the nonlinearity creates, which a
-    k x k grid filter cannot rotate by 45 degrees; the kernel is D4-symmetric and the padding follows
-    ``padding_mode``, so it commutes exactly with rot90 and mirrors.
-    """
-
-    def __init__(self, taps: int = 3, padding_mode: str = "zeros") -> None:
-        if not isinstance(taps, int) or taps < 3 or taps % 2 == 0:
-            raise ValueError(f"LowPass2d needs an odd number of taps >= 3, got {taps!r}")
-        super().__init__(taps, 1, taps // 2, padding_mode)
-
-
-class SiLULowPass(nn.Module):
-    """SiLU followed by :class:`LowPass2d`: one module, so a block's parameter names do not move.
-
-    The anti-aliased backbones' activation at the coarse levels: SiLU is smooth (a ReLU's kink
-    is what creates the harmonics), and the low-pass removes what is left above the coarse
-    grid's band before the next filter must rotate it.
-    """
-
-    def __init__(self, taps: int = 5, padding_mode: str = "zeros") -> None:
-        super().__init__()
-        self.act = nn.SiLU()
-        self.lowpass = LowPass2d(taps, padding_mode)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.lowpass(self.act(x))
-
-    def export(self) -> nn.Module:
-        return copy.deepcopy(self).eval()
-
-
-class BlurPool2d(_BinomialFilter):
-    """Anti-aliased x2 down-sampling: binomial low-pass (even ``taps``, default 4: ``[1, 3, 3, 1] / 8``)
-    evaluated at stride 2 (Zhang 2019, "Making convolutional networks shift-invariant again").
-
-    Output pixel ``i`` averages the input around ``2 i + 0.5`` px, the centre of the 2x2 cell a
-    max pool would read, so on even H, W the sampling grid maps onto itself under rot90 and
-    mirrors (exactly equivariant, like :class:`FieldMaxPool2d`). Unlike a 2x2 max it does not pass
-    frequencies above the coarse grid's Nyquist limit, which is what keeps 45-degree rotations of
-    the coarse levels meaningful. Refuses odd sizes.
-    """
-
-    def __init__(self, taps: int = 4, padding_mode: str = "zeros") -> None:
-        if not isinstance(taps, int) or taps < 2 or taps % 2:
-            raise ValueError(f"BlurPool2d needs an even number of taps >= 2 (centred between pixels), got {taps!r}")
-        super().__init__(taps, 2, taps // 2 - 1, padding_mode)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.shape[-1] % 2 or x.shape[-2] % 2:
-            raise ValueError(f"BlurPool2d needs even H and W, got {tuple(x.shape[-2:])}")
-        return super().forward(x)

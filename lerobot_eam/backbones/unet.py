@@ -45,23 +45,21 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
+from .antialias import BlurPool2d, LowPass2d, SiLULowPass
 from .groups import Group, from_name
 from .layers import (
-    BlurPool2d,
     FieldMaxPool2d,
     FieldReLU,
     FieldUpsample,
-    FilterBasis,
     GroupBatchNorm,
     GroupConv,
     GroupPool,
     LiftingConv,
-    LowPass2d,
-    SiLULowPass,
     check_padding_mode,
     export_module,
 )
 from .orientation import OrientationPool, check_num_angles, orientation_fields
+from .steerable import FilterBasis
 
 PLAIN_NAMES = ("unet",)
 FIRST_LEVEL_CHANNELS = 16
