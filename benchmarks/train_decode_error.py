@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -55,22 +56,26 @@ from lerobot.utils.constants import ACTION
 from lerobot.utils.random_utils import set_seed
 
 import lerobot_eam  # noqa: F401  (registers `eam`)
-from lerobot_eam.envs.configuration import HOME_IMAGE_KEY
+from lerobot_eam.envs.configuration import HOME_DEPTH_KEY, HOME_IMAGE_KEY
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+from lerobot_eam.policies.eam.modeling_eam import NO_PEAK_DECODE_ERROR_MM, NO_PEAK_WINDOW_BATCHES
 
 
-def home_images(root: str) -> tuple[LeRobotDataset, np.ndarray, torch.Tensor, torch.Tensor]:
-    """The dataset at ``root``, each frame's episode index, and every episode's frame-0 home image and action."""
-    ds = LeRobotDataset("eam/train_decode_error", root=root)
+def home_images(root: str, depth: bool = False) -> tuple[LeRobotDataset, np.ndarray, dict[str, torch.Tensor], torch.Tensor]:
+    """The dataset at ``root``, each frame's episode index, every episode's frame-0 home image (and
+    with ``depth`` its home depth, metres) keyed as the policy reads them, and every episode's action."""
+    ds = LeRobotDataset("eam/train_decode_error", root=root, **({"depth_output_unit": "m"} if depth else {}))
     eps = ds.meta.episodes
     episode_of_frame = np.zeros(ds.num_frames, dtype=np.int64)
-    images, actions = [], []
+    keys = [HOME_IMAGE_KEY, *([HOME_DEPTH_KEY] if depth else [])]
+    images, actions = {k: [] for k in keys}, []
     for e, (first, last) in enumerate(zip(eps["dataset_from_index"], eps["dataset_to_index"], strict=True)):
         item = ds[first]
-        images.append(item[HOME_IMAGE_KEY])
+        for k in keys:
+            images[k].append(item[k])
         actions.append(item[ACTION])  # x, y of every action frame = the grasp point (the EAM label)
         episode_of_frame[first:last] = e
-    return ds, episode_of_frame, torch.stack(images), torch.stack(actions)
+    return ds, episode_of_frame, {k: torch.stack(v) for k, v in images.items()}, torch.stack(actions)
 
 
 def set_level_padding(backbone: torch.nn.Module, modes: list[str]) -> None:
@@ -90,7 +95,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", required=True, help="a datasets_gen dataset")
     ap.add_argument("--backbone", default="D4")
-    ap.add_argument("--loss", default="l1_mse")
+    ap.add_argument("--loss", help="--policy.loss (default: the policy's)")
     ap.add_argument("--seed", type=int, default=1002, help="lerobot-train --seed")
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--batch-size", type=int, default=16)
@@ -103,8 +108,15 @@ def main() -> None:
     ap.add_argument("--depth", type=int, default=3)
     ap.add_argument("--predict-yaw", action=argparse.BooleanOptionalAction, default=True,
                     help="--no-predict-yaw: the thesis' fixed-yaw head (one map), as the translation test trains")
-    ap.add_argument("--antialias", action=argparse.BooleanOptionalAction, default=False,
-                    help="--policy.antialias: the anti-aliased backbone (blur pooling, SiLU, low-passes)")
+    ap.add_argument("--antialias", action=argparse.BooleanOptionalAction, default=None,
+                    help="--policy.antialias: the anti-aliased backbone (blur pooling, SiLU, low-passes); "
+                         "default: the policy's (on for C8, C16, D8..., off for unet, C4, D4)")
+    ap.add_argument("--map-type", help="--policy.map_type (default: the policy's)")
+    ap.add_argument("--sigma-px", type=float, help="--policy.map_sigma_px (default: the policy's)")
+    ap.add_argument("--subpixel", action=argparse.BooleanOptionalAction, default=None,
+                    help="--policy.subpixel (default: the policy's)")
+    ap.add_argument("--use-depth", action="store_true", help="--policy.use_depth=true (a --depth-camera dataset)")
+    ap.add_argument("--json-out", help="append the final record as one JSON line to this file")
     ap.add_argument("--sampler-seed", type=int,
                     help="shuffle the episodes with this seed instead of --seed (same init, another data order)")
     ap.add_argument("--head-std", type=float,
@@ -118,13 +130,15 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     t0 = time.time()
     set_seed(args.seed)
-    ds, episode_of_frame, images, actions = home_images(args.root)
+    ds, episode_of_frame, images, actions = home_images(args.root, args.use_depth)
     eps = ds.meta.episodes
     modes = args.padding_mode.split(",")
 
-    cfg = EAMConfig(device="cpu", backbone=args.backbone, loss=args.loss, push_to_hub=False, depth=args.depth,
-                    padding_mode=modes[0], predict_yaw=args.predict_yaw, antialias=args.antialias,
-                    **({} if args.head_std is None else {"head_init_std": args.head_std}))
+    overrides = {"loss": args.loss, "antialias": args.antialias, "map_type": args.map_type,
+                 "map_sigma_px": args.sigma_px, "subpixel": args.subpixel, "head_init_std": args.head_std}
+    cfg = EAMConfig(device="cpu", backbone=args.backbone, push_to_hub=False, depth=args.depth,
+                    padding_mode=modes[0], predict_yaw=args.predict_yaw, use_depth=args.use_depth,
+                    **{k: v for k, v in overrides.items() if v is not None})
     policy = make_policy(cfg=cfg, ds_meta=ds.meta)
     if len(modes) > 1:
         set_level_padding(policy.backbone, modes)
@@ -151,7 +165,7 @@ def main() -> None:
     history = []
     policy.train()
     for step, e in zip(range(1, args.steps + 1), batches(), strict=False):
-        loss, info = policy.forward({HOME_IMAGE_KEY: images[e], ACTION: actions[e]})
+        loss, info = policy.forward({**{k: v[e] for k, v in images.items()}, ACTION: actions[e]})
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), preset.grad_clip_norm)
         opt.step()
@@ -165,9 +179,9 @@ def main() -> None:
                   f"training-batch decode error {np.mean([h[1] for h in recent]):.1f} mm{dead_txt}", flush=True)
     policy.eval()
 
-    def decode_errors(imgs: torch.Tensor, acts: torch.Tensor, prefix: str) -> dict:
+    def decode_errors(imgs: dict[str, torch.Tensor], acts: torch.Tensor, prefix: str) -> dict:
         with torch.no_grad():
-            grasp = policy.decode({HOME_IMAGE_KEY: imgs})
+            grasp = policy.decode(imgs)
         d_mm = (grasp[:, :2] - acts[:, :2]) * 1000
         err_mm = torch.linalg.vector_norm(d_mm, dim=-1)
         yaw = {}
@@ -180,22 +194,30 @@ def main() -> None:
                 f"{prefix}dx_mm_mean": round(float(d_mm[:, 0].mean()), 1),
                 f"{prefix}episodes_over_20mm": int((err_mm > 20).sum()), f"{prefix}episodes": len(err_mm)}
 
-    record = {"machine": platform.node(), "backbone": args.backbone, "loss": args.loss, "seed": args.seed,
-              "steps": args.steps, "padding_mode": args.padding_mode, "depth": args.depth,
-              "predict_yaw": args.predict_yaw, "antialias": args.antialias,
-              "sampler_seed": args.sampler_seed, "head_std": args.head_std, **decode_errors(images, actions, "")}
+    window = history[-NO_PEAK_WINDOW_BATCHES:]
+    record = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "root": args.root,
+              "backbone": args.backbone, "seed": args.seed, "steps": args.steps, "padding_mode": args.padding_mode,
+              "depth": args.depth, "predict_yaw": args.predict_yaw, "loss": cfg.loss, "map_type": cfg.map_type,
+              "map_sigma_px": cfg.map_sigma_px, "subpixel": cfg.subpixel, "antialias": cfg.antialias,
+              "use_depth": cfg.use_depth, "sampler_seed": args.sampler_seed, "head_std": cfg.head_init_std,
+              "final_window_decode_error_mm": round(float(np.mean([h[1] for h in window])), 1),
+              "plateaued": bool(np.mean([h[1] for h in window]) > NO_PEAK_DECODE_ERROR_MM),
+              **decode_errors(images, actions, "")}
     if args.test_root:
-        _, _, test_images, test_actions = home_images(args.test_root)
+        _, _, test_images, test_actions = home_images(args.test_root, args.use_depth)
         record.update(decode_errors(test_images, test_actions, "test_"))
     if args.save_maps:
         imgs, acts = (test_images, test_actions) if args.test_root else (images, actions)
         with torch.no_grad():
-            maps = torch.sigmoid(policy.predict_map(imgs))
-            xy = policy.decode({HOME_IMAGE_KEY: imgs})[:, :2]
-        np.savez_compressed(args.save_maps, images=imgs.numpy(), label_xy_m=acts[:, :2].numpy(), decoded_xy_m=xy.numpy(),
+            maps = torch.sigmoid(policy.predict_map(imgs[HOME_IMAGE_KEY], imgs.get(HOME_DEPTH_KEY)))
+            xy = policy.decode(imgs)[:, :2]
+        np.savez_compressed(args.save_maps, images=imgs[HOME_IMAGE_KEY].numpy(), label_xy_m=acts[:, :2].numpy(), decoded_xy_m=xy.numpy(),
                             maps=maps.numpy())
     record["wall_s"] = round(time.time() - t0)
     print(json.dumps(record))
+    if args.json_out:
+        with open(args.json_out, "a") as f:
+            f.write(json.dumps(record) + "\n")
 
 
 if __name__ == "__main__":

@@ -207,3 +207,13 @@ def test_depth_reaches_the_policy_through_the_eval_path_exactly_in_metres():
 def test_the_env_processor_names_the_missing_depth():
     with pytest.raises(KeyError, match="observation.top_home_depth"):
         DepthImagesStep(cameras=["top_home_depth"]).observation({"observation.state": torch.zeros(1, 5)})
+
+
+def test_a_negative_depth_image_is_refused_instead_of_changing_the_grasp():
+    policy = EAMPolicy(depth_config(backbone="unet")).eval()
+    batch = box_scene(b=2)
+    with pytest.raises(ValueError, match="below the table top: depth must be heights above the table in metres"):
+        policy.select_action({**batch, HOME_DEPTH_KEY: -batch[HOME_DEPTH_KEY]})
+    policy.reset()
+    noisy = batch[HOME_DEPTH_KEY] - 0.001  # sensor noise around the table top stays accepted
+    assert policy.select_action({**batch, HOME_DEPTH_KEY: noisy}).shape == (2, 5)

@@ -371,3 +371,49 @@ def test_no_peak_warning_counts_only_training_batches(tmp_path, caplog):
         policy.save_pretrained(tmp_path / "ckpt")
     assert policy.warn_if_no_peak() is None
     assert not [r for r in caplog.records if r.levelname == "WARNING"]
+
+
+def test_an_empty_batch_is_refused_with_a_clear_error():
+    policy = EAMPolicy(make_config(size=32, depth=2)).eval()
+    batch = scene_batch(b=1, size=32)
+    with pytest.raises(ValueError, match=r"holds no image \(shape \(0, 3, 32, 32\)\): pass a batch of at least one observation"):
+        policy.select_action({k: v[:0] for k, v in batch.items()})
+
+
+def test_an_image_of_another_size_names_the_env_flag_that_fixes_it():
+    policy = EAMPolicy(make_config(size=32, depth=2)).eval()
+    with pytest.raises(ValueError, match=r"trained on 32x32 .*--env.image_size=32"):
+        policy.select_action(scene_batch(b=1, size=64))
+
+
+def test_gaussian_targets_peak_at_the_labels_continuous_pixel_position():
+    from lerobot_eam.workspace import Workspace
+
+    ws = Workspace(height_px=32, width_px=32)
+    row, col = 10.3, 20.7
+    x, y = ws.pixel_to_world(row, col)
+    target = make_target_maps(ws, [[x, y]], kind="gaussian", sigma_px=1.0)[0, 0].double()
+    rr, cc = torch.meshgrid(torch.arange(32.0), torch.arange(32.0), indexing="ij")
+    # The centroid of a Gaussian truncated only far out is its centre: the target holds the sub-pixel position.
+    assert float((target * rr).sum() / target.sum()) == pytest.approx(row, abs=1e-3)
+    assert float((target * cc).sum() / target.sum()) == pytest.approx(col, abs=1e-3)
+    assert float(target.max()) == pytest.approx(float(torch.exp(torch.tensor(-(0.3**2 + 0.3**2) / 2))), abs=1e-5)
+
+
+@pytest.mark.parametrize("backbone", ["unet", "C8"])
+def test_softmax_logits_of_a_gaussian_target_decode_to_the_label_within_a_tenth_of_a_pixel(backbone):
+    """The optimum of softmax_ce on a gaussian target is its log; decoding it recovers the label's
+    sub-pixel position and yaw (what lets a place land between map pixels)."""
+    from lerobot_eam.policies.eam.decode import angle_scores, decode_grasp
+
+    policy = EAMPolicy(make_config(backbone=backbone, loss="softmax_ce", map_type="gaussian", subpixel=True))
+    ws = policy.workspace
+    xy = torch.tensor([[0.4123, 0.0871], [0.6611, -0.1737]], dtype=torch.float64)
+    yaw = torch.tensor([0.3, -1.1], dtype=torch.float64)
+    target, _ = make_orientation_targets(ws, xy, yaw, 8, "gaussian", "linear", np.pi, sigma_px=1.0)
+    logits = torch.log(target.double().clamp(min=1e-30))
+    got_xy, got_yaw = decode_grasp(ws, angle_scores(logits, "softmax_ce"), subpixel=True, dtype=torch.float64,
+                                   log_refine=True)
+    metres_per_px = 0.5 / 64
+    assert torch.linalg.vector_norm(got_xy - xy, dim=1).max() < 0.1 * metres_per_px
+    assert torch.allclose(got_yaw, yaw, atol=1e-6)

@@ -25,7 +25,6 @@ from lerobot_eam.workspace import Workspace, WorkspaceConfig
 logger = logging.getLogger(__name__)
 
 BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
-MAP_TYPES = ("gradient", "one_hot")
 LOSSES = ("l1_mse", "peak_l1_mse", "softmax_ce")
 REPLAN_MODES = ("once", "every_step")
 HEAD_INITS = ("prior", "default")
@@ -161,6 +160,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     head_init: str = "prior"
     head_init_std: float = 1e-3
     map_type: str = "gradient"
+    map_sigma_px: float = 1.0
     loss: str = "peak_l1_mse"
     image_key: str = HOME_IMAGE_KEY
     label_key: str = ACTION
@@ -192,7 +192,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         from lerobot_eam.backbones.orientation import check_num_angles
 
         from .decode import HEIGHT_SOURCES
-        from .maps import ANGLE_TARGETS
+        from .maps import ANGLE_TARGETS, MAP_KINDS
 
         if self.label_key == LEGACY_LABEL_KEY:
             # The dataset feature is dropped by LeRobot's batch converter; `action` holds the same x, y.
@@ -218,8 +218,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         if self.head_init != "prior" and self.head_init_std != EAMConfig.head_init_std:
             raise ValueError(f"policy.head_init_std sets the \"prior\" head init; with head_init={self.head_init!r} "
                              "it has no effect: drop it or use --policy.head_init=prior")
-        if self.map_type not in MAP_TYPES:
-            raise ValueError(f"policy.map_type must be one of {MAP_TYPES}, got {self.map_type!r}")
+        if self.map_type not in MAP_KINDS:
+            raise ValueError(f"policy.map_type must be one of {MAP_KINDS}, got {self.map_type!r}")
+        if not (math.isfinite(self.map_sigma_px) and self.map_sigma_px > 0):
+            raise ValueError(f"policy.map_sigma_px must be a positive number of pixels (e.g. 1.0), got {self.map_sigma_px!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"policy.loss must be one of {LOSSES}, got {self.loss!r}")
         if self.predict_yaw:

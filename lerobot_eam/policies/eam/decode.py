@@ -123,12 +123,14 @@ def decode_grasp(
     scores: torch.Tensor,
     subpixel: bool = False,
     dtype: torch.dtype = torch.float32,
+    log_refine: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Grasp of each orientation map: (B, K, H, W) scores -> ``(xy (B, 2) m, yaw (B,) rad)``, base frame.
 
     ``scores`` are non-negative and comparable across bins (:func:`angle_scores`). The argmax over
     (angle, pixel) gives the bin ``b`` and pixel; the pixel is refined on bin ``b``'s map like
-    :func:`decode_pixel`, the angle (for K >= 3) by the centroid of ``v[b-1], v[b], v[b+1]``
+    :func:`decode_pixel` (on ``log(scores)`` with ``log_refine``: the paraboloid a softmax-trained
+    Gaussian target gives, whose vertex the parabola finds exactly), the angle (for K >= 3) by the centroid of ``v[b-1], v[b], v[b+1]``
     (circular) minus their minimum, ``offset = (v[b+1] - v[b-1]) / sum``, within +-0.5 bin:
     exact for the ``"linear"`` angle target. The map angle ``(b + offset) * pi / K`` goes to the
     base-frame yaw in [-pi/2, pi/2) through :meth:`Workspace.map_angle_to_yaw`.
@@ -143,7 +145,8 @@ def decode_grasp(
     pix = r0 * w + c0
     bi = torch.arange(b, device=m.device)
     if subpixel:  # on the peak bin's map, whose argmax is the peak pixel
-        rows, cols = decode_pixel(m[bi, bins][:, None], subpixel=True)
+        peak_map = m[bi, bins][:, None]
+        rows, cols = decode_pixel(torch.log(peak_map) if log_refine else peak_map, subpixel=True)
     else:
         rows, cols = pix // w, pix % w
     x, y = workspace.pixel_to_world(rows.cpu().double().numpy(), cols.cpu().double().numpy())

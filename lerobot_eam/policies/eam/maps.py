@@ -11,6 +11,12 @@ Target maps (thesis Alg. 1 steps 1-5 and section 7.3), for a target pixel ``(r^,
 * ``"gradient"``: 1 at the target pixel; :data:`NEIGHBOUR_VALUE` (0.75) at its 8 (or 4) adjacent
   pixels; every other pixel ``FAR_SCALE * (1 - L1 / L1max)`` (Eq. 7.4), ``L1`` the city-block
   distance in pixels to the target and ``L1max`` the largest one on the grid.
+* ``"gaussian"``: ``exp(-d^2 / (2 sigma^2))`` with ``d`` the distance in pixels from each pixel
+  centre to the label's *continuous* pixel position (not its cell's centre), ``sigma`` =
+  ``sigma_px``. The map holds where inside its cell the label lies, so a decoder can recover it
+  to a fraction of a pixel: with ``softmax_ce`` the optimal logits are ``-d^2 / (2 sigma^2)`` plus
+  a constant, a paraboloid whose vertex :func:`~lerobot_eam.policies.eam.decode.decode_pixel`
+  finds exactly.
 
 Orientation maps: ``(B, K, H, W)``, channel ``b`` scoring a grasp at the map angle
 ``phi_b = b * pi / K`` (:mod:`lerobot_eam.backbones.orientation`; world yaw <-> map angle is
@@ -32,7 +38,8 @@ from lerobot_eam.workspace import Workspace
 
 from .decode import LEARNED_HEIGHT_UNIT_M, LossKind, values_at_pixels
 
-MapKind = Literal["gradient", "one_hot"]
+MapKind = Literal["gradient", "one_hot", "gaussian"]
+MAP_KINDS = ("gradient", "one_hot", "gaussian")
 AngleTarget = Literal["linear", "one_hot"]
 ANGLE_TARGETS = ("linear", "one_hot")
 
@@ -40,6 +47,8 @@ PEAK_VALUE = 1.0
 NEIGHBOUR_VALUE = 0.75
 FAR_SCALE = 0.4
 EDGE_TOLERANCE_M = 1e-6
+# Width of the "gaussian" target, pixels: its 3x3 peak block holds ~80 % of the mass.
+DEFAULT_SIGMA_PX = 1.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -56,7 +65,7 @@ def maps_from_pixels(
 ) -> torch.Tensor:
     """Target maps for integer target pixels: (B,) rows and cols -> (B, 1, height, width) float32."""
     if kind not in ("gradient", "one_hot"):
-        raise ValueError(f"map kind must be 'gradient' or 'one_hot', got {kind!r}")
+        raise ValueError(f"integer-pixel map kind must be 'gradient' or 'one_hot', got {kind!r}")
     if neighbourhood not in (4, 8):
         raise ValueError(f"neighbourhood must be 4 or 8, got {neighbourhood!r}")
     r = torch.as_tensor(rows, dtype=torch.long, device=device).reshape(-1)
@@ -93,18 +102,45 @@ def gradient_map(workspace: Workspace, x_m: float, y_m: float, neighbourhood: Li
     return maps_from_pixels([r], [c], workspace.height_px, workspace.width_px, "gradient", neighbourhood)[0, 0].numpy()
 
 
+def gaussian_maps(
+    rows_px: np.ndarray | Sequence[float],
+    cols_px: np.ndarray | Sequence[float],
+    height: int,
+    width: int,
+    sigma_px: float = DEFAULT_SIGMA_PX,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
+    """Gaussian targets at continuous pixel positions: (B,) rows and cols (px) -> (B, 1, height, width) float32, peak 1."""
+    if not (math.isfinite(sigma_px) and sigma_px > 0):
+        raise ValueError(f"the gaussian target's sigma must be a positive number of pixels, got {sigma_px!r}")
+    r = torch.as_tensor(np.asarray(rows_px, dtype=np.float64), device=device).reshape(-1, 1, 1)
+    c = torch.as_tensor(np.asarray(cols_px, dtype=np.float64), device=r.device).reshape(-1, 1, 1)
+    if r.shape != c.shape:
+        raise ValueError(f"rows and cols must have the same length, got {r.shape[0]} and {c.shape[0]}")
+    d2 = (torch.arange(height, device=r.device, dtype=torch.float64).view(1, height, 1) - r) ** 2 + (
+        torch.arange(width, device=r.device, dtype=torch.float64).view(1, 1, width) - c
+    ) ** 2
+    return torch.exp(-d2 / (2 * sigma_px**2)).to(torch.float32).unsqueeze(1)
+
+
 def make_target_maps(
     workspace: Workspace,
     xy: torch.Tensor | np.ndarray | Sequence[Sequence[float]],
     kind: MapKind = "gradient",
     neighbourhood: Literal[4, 8] = 8,
+    sigma_px: float = DEFAULT_SIGMA_PX,
 ) -> torch.Tensor:
     """Batched targets: base-frame grasp points ``xy`` (B, 2) in metres -> (B, 1, H, W) float32 on ``xy``'s device.
 
     Points at most :data:`EDGE_TOLERANCE_M` outside the rectangle (float32 rounding of edge points)
     are snapped onto it; farther ones raise :class:`~lerobot_eam.workspace.OutsideWorkspaceError`.
+    ``sigma_px`` is the width of the ``"gaussian"`` target (pixels); the other kinds ignore it.
     """
     device = xy.device if isinstance(xy, torch.Tensor) else None
+    if kind == "gaussian":
+        pts = _snapped_points(workspace, xy)
+        rows, cols = workspace.world_to_pixel(pts[:, 0], pts[:, 1])
+        return gaussian_maps(rows, cols, workspace.height_px, workspace.width_px, sigma_px, device=device)
     rows, cols = target_pixels(workspace, xy)
     return maps_from_pixels(rows, cols, workspace.height_px, workspace.width_px, kind, neighbourhood, device=device)
 
@@ -113,6 +149,14 @@ def target_pixels(
     workspace: Workspace, xy: torch.Tensor | np.ndarray | Sequence[Sequence[float]]
 ) -> tuple[list[int], list[int]]:
     """The pixels (rows, cols) that :func:`make_target_maps` puts the peaks of base-frame points ``xy`` (B, 2) m at."""
+    pts = _snapped_points(workspace, xy)
+    # Per point through Workspace.pixel_index so rounding and clamping live in one place only.
+    pix = [workspace.pixel_index(float(x), float(y)) for x, y in pts]
+    return [p[0] for p in pix], [p[1] for p in pix]
+
+
+def _snapped_points(workspace: Workspace, xy: torch.Tensor | np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
+    """``xy`` as a (B, 2) float64 array, points within :data:`EDGE_TOLERANCE_M` outside the rectangle snapped onto it."""
     pts = xy.detach().cpu().double().numpy().copy() if isinstance(xy, torch.Tensor) else np.array(xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"xy must have shape (B, 2) (base-frame x, y in metres), got {pts.shape}")
@@ -122,9 +166,7 @@ def target_pixels(
     for i, (lo, hi) in enumerate([(workspace.x_min_m, workspace.x_max_m), (workspace.y_min_m, workspace.y_max_m)]):
         v = pts[:, i]
         pts[:, i] = np.where((v < lo) & (v >= lo - tol), lo, np.where((v > hi) & (v <= hi + tol), hi, v))
-    # Per point through Workspace.pixel_index so rounding and clamping live in one place only.
-    pix = [workspace.pixel_index(float(x), float(y)) for x, y in pts]
-    return [p[0] for p in pix], [p[1] for p in pix]
+    return pts
 
 
 def angle_weights(
@@ -167,6 +209,7 @@ def make_orientation_targets(
     kind: MapKind = "gradient",
     angle_target: AngleTarget = "linear",
     period_rad: float = math.pi,
+    sigma_px: float = DEFAULT_SIGMA_PX,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Orientation targets for base-frame grasps: ``xy`` (B, 2) m, ``yaw_rad`` (B,) base-frame yaw.
 
@@ -176,7 +219,7 @@ def make_orientation_targets(
     pixel weighs as much as the rest of the map (with only the weighted bins there, a map scoring
     every angle high at the grasp pixel would pay for its wrong bins at the rest's tiny weight).
     """
-    spatial = make_target_maps(workspace, xy, kind=kind)
+    spatial = make_target_maps(workspace, xy, kind=kind, sigma_px=sigma_px)
     phi = workspace.yaw_to_map_angle(torch.as_tensor(yaw_rad).detach().cpu().double().reshape(-1).numpy())
     w = angle_weights(torch.as_tensor(phi), num_angles, angle_target, period_rad).to(spatial.device)
     if w.shape[0] != spatial.shape[0]:

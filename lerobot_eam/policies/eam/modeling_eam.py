@@ -18,7 +18,7 @@ from lerobot_eam.policies.images import metre_depth, unit_float_images
 
 from .configuration_eam import DEPTH_UNIT_HINT, MAX_DEPTH_M, EAMConfig
 from .decode import LEARNED_HEIGHT_UNIT_M, angle_scores, decode_grasp, decode_height, decode_map, peak_cells
-from .maps import angle_weights, eam_loss, height_loss, make_orientation_targets, make_target_maps
+from .maps import DEFAULT_SIGMA_PX, angle_weights, eam_loss, height_loss, make_orientation_targets, make_target_maps
 
 logger = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ DEPTH_INPUT_UNIT_M = 0.1
 
 
 def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = None, angle_target: str = "linear",
-                period_rad: float = math.pi) -> float:
+                period_rad: float = math.pi, sigma_px: float = DEFAULT_SIGMA_PX) -> float:
     """Logit of the best flat map: ``logit(mean target value)`` of a grasp at the workspace centre.
 
     With ``num_angles`` the mean is over the (angle, pixel) target of a yaw-0 grasp. For
@@ -40,7 +40,7 @@ def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = No
     """
     if loss == "softmax_ce":
         return 0.0
-    p = float(make_target_maps(workspace, [workspace.center_m], kind=map_type).mean())
+    p = float(make_target_maps(workspace, [workspace.center_m], kind=map_type, sigma_px=sigma_px).mean())
     if num_angles is not None:
         p *= float(angle_weights([0.0], num_angles, angle_target, period_rad).mean())
     return math.log(p / (1 - p))
@@ -85,7 +85,7 @@ class EAMPolicy(PreTrainedPolicy):
         if config.head_init == "prior":
             self.backbone.init_head(bias=prior_logit(
                 self.workspace, config.map_type, config.loss, config.num_angles if config.predict_yaw else None,
-                config.angle_target, config.grasp_yaw_period_rad,
+                config.angle_target, config.grasp_yaw_period_rad, config.map_sigma_px,
             ), weight_std=config.head_init_std)
             if self.learns_height:  # start at the fixed height: the nominal object's grasp
                 self.backbone.init_height_head(bias=config.grasp_height_m / LEARNED_HEIGHT_UNIT_M)
@@ -188,10 +188,11 @@ class EAMPolicy(PreTrainedPolicy):
         cfg = self.config
         if cfg.predict_yaw:
             target, peak = make_orientation_targets(self.workspace, label_xy, label[..., 3], cfg.num_angles,
-                                                    cfg.map_type, cfg.angle_target, cfg.grasp_yaw_period_rad)
+                                                    cfg.map_type, cfg.angle_target, cfg.grasp_yaw_period_rad,
+                                                    cfg.map_sigma_px)
             loss = eam_loss(logits, target.to(logits), kind=cfg.loss, peak=peak)
         else:
-            target = make_target_maps(self.workspace, label_xy, kind=cfg.map_type).to(logits)
+            target = make_target_maps(self.workspace, label_xy, kind=cfg.map_type, sigma_px=cfg.map_sigma_px).to(logits)
             loss = eam_loss(logits, target, kind=cfg.loss)
         # The schedule holds z at the grasp height while it descends and closes (below the hover height).
         has_height = label[..., 2] < self.schedule.hover_height_m
@@ -235,7 +236,7 @@ class EAMPolicy(PreTrainedPolicy):
         if tuple(images.shape[-2:]) != (n, n):
             raise ValueError(
                 f"{self.config.image_key} is {tuple(images.shape[-2:])} px but this policy was trained on {n}x{n} "
-                "images (the action map must match the workspace grid)"
+                f"images (the action map must match the workspace grid): evaluate with --env.image_size={n}"
             )
         weight = next(self.backbone.parameters())
         images = images.to(device=weight.device, dtype=weight.dtype)
@@ -306,7 +307,8 @@ class EAMPolicy(PreTrainedPolicy):
         if not cfg.predict_yaw:
             xy = decode_map(self.workspace, logits, subpixel=cfg.subpixel, dtype=torch.float64)
             return torch.cat([xy, torch.full_like(xy[:, :1], cfg.grasp_yaw_rad)], dim=1)
-        xy, yaw = decode_grasp(self.workspace, angle_scores(logits, cfg.loss), subpixel=cfg.subpixel, dtype=torch.float64)
+        xy, yaw = decode_grasp(self.workspace, angle_scores(logits, cfg.loss), subpixel=cfg.subpixel, dtype=torch.float64,
+                               log_refine=cfg.loss == "softmax_ce")
         # The symmetric copy of the grasp nearest yaw 0: the least turn of the gripper from home.
         p = cfg.grasp_yaw_period_rad
         return torch.cat([xy, (torch.remainder(yaw + p / 2, p) - p / 2)[:, None]], dim=1)
