@@ -32,7 +32,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from lerobot_eam.envs.configuration import HOME_CAMERA, HOME_DEPTH_CAMERA, recorded_env_config  # noqa: E402
+from lerobot_eam.envs.configuration import recorded_env_config  # noqa: E402
+from lerobot_eam.envs.features import HOME_CAMERA, HOME_DEPTH_CAMERA  # noqa: E402
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv  # noqa: E402
 from lerobot_eam.policies.eam.decode import decode_height, peak_cells  # noqa: E402
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy  # noqa: E402

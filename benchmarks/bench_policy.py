@@ -32,10 +32,13 @@ from lerobot.configs import FeatureType, PolicyFeature
 
 import lerobot_eam  # noqa: F401
 from lerobot_eam.backbones import GroupConv, count_parameters
+from lerobot_eam.envs.features import HOME_IMAGE_KEY, TCP_DIM
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
+from lerobot_eam.workspace import IMAGE_SIZE_PX
 
-IMG = "observation.images.top_home"
+IMG = HOME_IMAGE_KEY
+N = IMAGE_SIZE_PX
 
 
 def make_policy(backbone: str, antialias: bool = False) -> EAMPolicy:
@@ -43,8 +46,9 @@ def make_policy(backbone: str, antialias: bool = False) -> EAMPolicy:
         device="cpu",
         backbone=backbone,
         antialias=antialias,
-        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)), "observation.state": PolicyFeature(FeatureType.STATE, (5,))},
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (5,))},
+        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, N, N)),
+                        "observation.state": PolicyFeature(FeatureType.STATE, (TCP_DIM,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (TCP_DIM,))},
     )
     return EAMPolicy(cfg)
 
@@ -115,8 +119,8 @@ def main() -> None:
         policies["unet aa"], policies["C8 aa"] = make_policy("unet", antialias=True), make_policy("C8", antialias=True)
     opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
     g = torch.Generator().manual_seed(0)
-    batch = {IMG: torch.rand(16, 3, 64, 64, generator=g), "action": torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
-    obs = {IMG: torch.rand(1, 3, 64, 64, generator=g), "observation.state": torch.zeros(1, 5)}
+    batch = {IMG: torch.rand(16, 3, N, N, generator=g), "action": torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
+    obs = {IMG: torch.rand(1, 3, N, N, generator=g), "observation.state": torch.zeros(1, TCP_DIM)}
     train_t = {bb: [] for bb in policies}
     lat_t = {name: [] for name, *_ in configs}
     for bb, p in policies.items():  # warm-up

@@ -26,11 +26,12 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from lerobot_eam.envs.configuration import PandaGraspConfig  # noqa: E402
-from lerobot_eam.envs.panda_grasp import NOT_CLOSED, PandaGraspEnv, wrap_half_turn  # noqa: E402
-from lerobot_eam.envs.scene import FINGER_MAX_OPENING_M  # noqa: E402
+from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M  # noqa: E402
+from lerobot_eam.envs.metrics import NOT_CLOSED, wrap_half_turn  # noqa: E402
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv  # noqa: E402
 from lerobot_eam.expert import ScriptedGraspExpert  # noqa: E402
 
-OPEN_SPAN_M = 2 * FINGER_MAX_OPENING_M  # both fingers at their joint limit
+OPEN_SPAN_M = GRIPPER_OPENING_M  # both fingers at their joint limit
 
 
 def extent_across_fingers_m(half_x_m: float, half_y_m: float, offset_rad: float) -> float:

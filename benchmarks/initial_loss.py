@@ -4,7 +4,7 @@ Usage: python benchmarks/initial_loss.py [--dataset DIR]   (default: the first
 results/_shared/datasets/rect_n20_s2_* from `python -m lerobot_eam.experiments run sample_sizes`)
 
 Prints the loss of 16 frames of the dataset at init, and the best flat map's loss, so the seed
-spread the head init removes can be read off (RESULTS.md, sample sizes).
+spread the head init removes can be read off (RESULTS.md, section "Sample sizes").
 """
 
 import argparse
@@ -16,6 +16,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.random_utils import set_seed
 
 from lerobot_eam.backbones import make_backbone
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, HOME_IMAGE_KEY
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.maps import eam_loss, make_target_maps
 from lerobot_eam.policies.eam.modeling_eam import prior_logit
@@ -28,8 +29,8 @@ def main() -> None:
     root = args.dataset or sorted(glob.glob("results/_shared/datasets/rect_n20_s2_*[!.json]"))[0]
     ds = LeRobotDataset("eam_exp/initial_loss", root=root)
     items = [ds[i] for i in range(0, len(ds), max(1, len(ds) // 16))][:16]
-    images = torch.stack([it["observation.images.top_home"] for it in items])
-    labels = torch.stack([it["grasp_target"][:2] for it in items]).float()
+    images = torch.stack([it[HOME_IMAGE_KEY] for it in items])
+    labels = torch.stack([it[GRASP_TARGET_KEY][:2] for it in items]).float()
     ws = EAMConfig().workspace(images.shape[-1])
     target = make_target_maps(ws, labels)
     bias = prior_logit(ws, "gradient", "l1_mse")

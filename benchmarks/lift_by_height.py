@@ -25,7 +25,8 @@ from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
 
-from lerobot_eam.envs.configuration import PandaGraspConfig, grasp_region_half_for, object_frame_offset_m
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.grasp_geometry import grasp_region_half_for, object_frame_offset_m
 from lerobot_eam.lerobot_cli import EPISODE_LOG, evaluated_episodes
 
 MISS_CAUSES = ("yaw", "across", "along", "other")

@@ -56,7 +56,7 @@ from lerobot.utils.constants import ACTION
 from lerobot.utils.random_utils import set_seed
 
 import lerobot_eam  # noqa: F401  (registers `eam`)
-from lerobot_eam.envs.configuration import HOME_DEPTH_KEY, HOME_IMAGE_KEY
+from lerobot_eam.envs.features import HOME_DEPTH_KEY, HOME_IMAGE_KEY
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import NO_PEAK_DECODE_ERROR_MM, NO_PEAK_WINDOW_BATCHES
 

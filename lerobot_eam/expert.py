@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lerobot_eam.envs.configuration import GraspSchedule
-from lerobot_eam.envs.panda_grasp import PandaGraspEnv, wrap_half_turn
-from lerobot_eam.envs.schedule import schedule_action
+from lerobot_eam.envs.metrics import wrap_half_turn
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+from lerobot_eam.envs.schedule import GraspSchedule, schedule_action
 
 
 @dataclass
@@ -26,7 +26,7 @@ class ScriptedGraspExpert:
     (:meth:`~lerobot_eam.envs.panda_grasp.PandaGraspEnv.grasp_height_now`: its mid height, never
     below the table clearance; the config's fixed ``grasp_height_m`` for fixed-size objects). ``schedule`` is in
     control steps of the env it runs in: for an env at another rate than
-    :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS` pass that env config's ``schedule``.
+    :data:`~lerobot_eam.envs.schedule.DEFAULT_FPS` pass that env config's ``schedule``.
 
     Example:
         >>> expert = ScriptedGraspExpert(np.random.default_rng(0))

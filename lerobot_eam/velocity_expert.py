@@ -27,7 +27,7 @@ Labels (keys and shapes in :mod:`lerobot_eam.velocity_labels`), base frame, from
 The stop distance (:data:`~lerobot_eam.velocity_labels.DEFAULT_STOP_DISTANCE_M`, 1 cm) is the
 thesis' "grasping distance": a close anywhere within it lands inside the grasp region, below the
 object's top face. The approach descends at most about 30 degrees off vertical (start heights
-against :data:`~lerobot_eam.envs.panda_grasp.START_MAX_OFFSET_M`), so within 1 cm of the grasp
+against :data:`~lerobot_eam.envs.placement.START_MAX_OFFSET_M`), so within 1 cm of the grasp
 point the TCP is within about half a centimetre of it horizontally, and grasp points keep that
 margin from the region's edge (the grasp expert's inner half); vertically it is at most 1 cm above
 the object's mid height. A larger distance would label stops above the object or at its edge. The
@@ -48,9 +48,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lerobot_eam.envs.configuration import GraspSchedule
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
-from lerobot_eam.envs.schedule import GRIPPER_CLOSED, GRIPPER_OPEN
+from lerobot_eam.envs.schedule import GRIPPER_CLOSED, GRIPPER_OPEN, GraspSchedule
 from lerobot_eam.expert import ScriptedGraspExpert
 from lerobot_eam.velocity_labels import DEFAULT_STOP_DISTANCE_M
 

@@ -11,7 +11,8 @@ matplotlib.use("Agg")  # headless; never opens a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from lerobot_eam.envs.configuration import TOP_CAMERA, image_key  # noqa: E402
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, TOP_CAMERA, image_key  # noqa: E402
+from lerobot_eam.envs.grasp_geometry import FINGER_WIDTH_M, GRIPPER_OPENING_M  # noqa: E402
 from lerobot_eam.workspace import Workspace  # noqa: E402
 
 TOP_IMAGE_KEY = image_key(TOP_CAMERA)
@@ -46,7 +47,7 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
             ax.set_xticks([])
             ax.set_yticks([])
             if col == 0:
-                gx, gy = float(item["grasp_target"][0]), float(item["grasp_target"][1])
+                gx, gy = float(item[GRASP_TARGET_KEY][0]), float(item[GRASP_TARGET_KEY][1])
                 r, c = info_env.world_to_pixel(gx, gy)
                 ax.plot(c, r, "x", color="cyan", markersize=9, mew=2)
                 ax.set_ylabel(f"episode {row}")
@@ -63,12 +64,6 @@ def _workspace_from_dataset(ds) -> Workspace:
         shape = ds.meta.features[TOP_IMAGE_KEY]["shape"]
         return Workspace(height_px=shape[0], width_px=shape[1])
     return env.workspace
-
-
-# The open fingers' span (2 x ``lerobot_eam.envs.scene.FINGER_MAX_OPENING_M``, not imported: that
-# module imports mujoco) and a finger pad's width, metres: the size the decoded gripper is drawn at.
-GRIPPER_OPENING_M = 0.08
-FINGER_WIDTH_M = 0.02
 
 
 def world_to_pixel_affine(workspace: Workspace, points_xy_m) -> np.ndarray:
@@ -89,7 +84,8 @@ def world_to_pixel_affine(workspace: Workspace, points_xy_m) -> np.ndarray:
 
 def gripper_segments_px(workspace: Workspace, xy_m: tuple[float, float], yaw_rad: float,
                         opening_m: float = GRIPPER_OPENING_M, finger_width_m: float = FINGER_WIDTH_M) -> dict:
-    """A parallel-jaw grasp at base-frame ``xy_m`` and TCP yaw ``yaw_rad`` as pixel segments.
+    """A parallel-jaw grasp at base-frame ``xy_m`` and TCP yaw ``yaw_rad`` as pixel segments, by
+    default the env's gripper (its open span and finger width, metres).
 
     Returns ``{"fingers": [(2, 2), (2, 2)], "closing": (2, 2)}``, each segment's two ends as
     [row, col]: the finger bars lie along the TCP's x axis at +-``opening_m / 2`` along its y axis

@@ -30,6 +30,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+# Default side of the square top image = action map, pixels (the env config's ``image_size``).
+IMAGE_SIZE_PX = 64
+
 
 class OutsideWorkspaceError(ValueError):
     """A point (world or pixel) lies outside the workspace rectangle / image grid."""
@@ -57,8 +60,8 @@ class Workspace:
     x_max_m: float = 0.75
     y_min_m: float = -0.25
     y_max_m: float = 0.25
-    height_px: int = 64
-    width_px: int = 64
+    height_px: int = IMAGE_SIZE_PX
+    width_px: int = IMAGE_SIZE_PX
     camera_yaw_rad: float = 0.0
 
     def __post_init__(self) -> None:

@@ -9,8 +9,10 @@ import pytest
 from conftest import red_mask
 
 import lerobot_eam  # noqa: F401  (registers the gym id)
-from lerobot_eam.envs.configuration import PandaGraspConfig, grasp_region_half_for, object_frame_offset_m
-from lerobot_eam.envs.panda_grasp import NOT_CLOSED, PandaGraspEnv
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.grasp_geometry import grasp_region_half_for, object_frame_offset_m
+from lerobot_eam.envs.metrics import NOT_CLOSED
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 
 # Cube centres at the workspace centre and near each corner (the 4 cm cube must fit inside).
 CORNER_INSET_M = 0.03
@@ -98,8 +100,7 @@ def test_without_the_live_camera_an_episode_is_the_same_minus_its_live_frames(cu
 def _close_on(env: PandaGraspEnv, target_pose, aim) -> dict:
     """Reset with the target at ``target_pose`` [x, y, yaw], play the shared schedule towards the
     grasp ``aim`` [x, y, z, yaw] up to the first step that closes the gripper; that step's info."""
-    from lerobot_eam.envs.configuration import GraspSchedule
-    from lerobot_eam.envs.schedule import schedule_action
+    from lerobot_eam.envs.schedule import GraspSchedule, schedule_action
 
     env.reset(seed=0, options={"target_pose": target_pose})
     sched = GraspSchedule()

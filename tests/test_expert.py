@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from lerobot_eam.envs.configuration import GraspSchedule, PandaGraspConfig
+from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
-from lerobot_eam.envs.schedule import schedule_action
+from lerobot_eam.envs.schedule import GraspSchedule, schedule_action
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
 
 

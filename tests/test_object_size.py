@@ -1,4 +1,4 @@
-"""Objects of varied height and size, the depth image and the height error (issue H, env side)."""
+"""Objects of varied height and size, the depth image and the height error, on the env's side."""
 
 import json
 import math
@@ -6,18 +6,18 @@ import math
 import numpy as np
 import pytest
 
-from lerobot_eam.envs.configuration import (
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, HOME_DEPTH_KEY, image_key
+from lerobot_eam.envs.grasp_geometry import (
     GRIPPER_OPENING_M,
-    HOME_DEPTH_KEY,
     MAX_SIZE_JITTER,
     MIN_FINGER_CLEARANCE_M,
     MIN_GRASP_HEIGHT_M,
     OBJECT_HALF_SIZES_M,
     OBJECT_HEIGHT_RANGE_M,
-    PandaGraspConfig,
-    image_key,
 )
-from lerobot_eam.envs.panda_grasp import NOT_CLOSED, PandaGraspEnv
+from lerobot_eam.envs.metrics import NOT_CLOSED
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.envs.scene import FINGER_MAX_OPENING_M
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
 
@@ -174,7 +174,7 @@ def test_the_expert_grasps_each_object_at_its_mid_height(random_env):
 def test_labels_and_depth_features_of_a_random_height_dataset(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from datasets_gen.generate import GRASP_TARGET_KEY, GenerationConfig, generate
+    from datasets_gen.generate import GenerationConfig, generate
 
     env = PandaGraspConfig(object="cube", object_height="random", size_jitter=0.2, depth_camera=True, live_camera=False)
     record = generate(GenerationConfig(repo_id="t/heights", root=str(tmp_path / "ds"), num_locations=2, env=env),

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M
 from lerobot_eam.viz import (
-    GRIPPER_OPENING_M,
     box_outline_px,
     draw_map_overlay,
     gripper_segments_px,
@@ -60,7 +60,10 @@ def test_the_gripper_is_drawn_at_the_decoded_point_turned_by_its_yaw(camera_yaw_
 def test_the_open_span_drawn_is_the_env_fingers_span():
     from lerobot_eam.envs.scene import FINGER_MAX_OPENING_M
 
-    assert GRIPPER_OPENING_M == pytest.approx(2 * FINGER_MAX_OPENING_M)
+    ws = Workspace()
+    seg = gripper_segments_px(ws, (0.5, 0.0), 0.0)
+    span_px = np.linalg.norm(seg["closing"][1] - seg["closing"][0])
+    assert span_px == pytest.approx(2 * FINGER_MAX_OPENING_M / ws.metres_per_px[0])
 
 
 def test_a_rotated_box_outline_has_its_long_side_along_its_yaw():

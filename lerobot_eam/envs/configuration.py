@@ -13,12 +13,30 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from pathlib import Path
 
-from lerobot.utils.constants import OBS_IMAGES
-
-from lerobot_eam.workspace import Workspace, WorkspaceConfig
+from lerobot_eam.envs.features import (
+    HOME_CAMERA,
+    HOME_DEPTH_CAMERA,
+    HOME_DEPTH_KEY,
+    HOME_IMAGE_KEY,
+    TOP_CAMERA,
+    TOP_DEPTH_CAMERA,
+    WRIST_CAMERA,
+    image_key,
+)
+from lerobot_eam.envs.grasp_geometry import (
+    GRIPPER_OPENING_M,
+    MAX_SIZE_JITTER,
+    MIN_FINGER_CLEARANCE_M,
+    MIN_GRASP_HEIGHT_M,
+    OBJECT_HALF_SIZES_M,
+    OBJECT_HEIGHT_RANGE_M,
+    grasp_height_for,
+)
+from lerobot_eam.envs.schedule import DEFAULT_FPS, GraspSchedule
+from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace, WorkspaceConfig
 
 logger = logging.getLogger(__name__)
 
@@ -26,87 +44,11 @@ OBJECTS = ("cube", "rect")
 ROTATIONS = ("none", "90", "random")
 NAMED_REGIONS = ("full", "lower20", "left", "right")
 START_POSES = ("home", "random")
-
-# Half extents (object x, y, z) in metres. "rect": long axis along object x, so at yaw 0 it lies
-# along base x = the image's vertical axis ("vertical rectangle" of the thesis).
-OBJECT_HALF_SIZES_M = {
-    "cube": (0.02, 0.02, 0.02),
-    "rect": (0.045, 0.015, 0.02),
-}
-# Lowest TCP height of a grasp: the finger tips reach ~7 mm below the TCP and must clear the table.
-MIN_GRASP_HEIGHT_M = 0.012
-# Span of the open parallel-jaw gripper (both fingers at their joint limit), metres.
-GRIPPER_OPENING_M = 0.08
-# ``object_height="random"``: the target's height is drawn uniformly from this range per episode,
-# metres; a fixed ``object_height`` must lie in it too. The lower end keeps the finger pads on the
-# object with the TCP at MIN_GRASP_HEIGHT_M, the upper end keeps the open fingers above the object's
-# top at the schedule's hover height (``GraspSchedule.hover_height_m``).
-OBJECT_HEIGHT_RANGE_M = (0.02, 0.10)
 RANDOM_HEIGHT = "random"
-# Largest ``size_jitter``: at 0.4 the widest side the fingers close across (cube 4 cm x 1.4, rectangle
-# width 3 cm x 1.4) is 5.6 cm, leaving 1.2 cm of clearance on each side inside GRIPPER_OPENING_M,
-# and a rectangle stays longer than wide (9 cm x 0.6 > 3 cm x 1.4), so its long axis and grasp yaw
-# stay defined.
-MAX_SIZE_JITTER = 0.4
-MIN_FINGER_CLEARANCE_M = 0.012
-
-# Control rate of the env (Hz) and the rate the grasp schedule's step counts are given at.
-DEFAULT_FPS = 10
-
-# Keys of the env's ``obs["pixels"]``; a LeRobot dataset stores camera ``c`` as ``image_key(c)``.
-TOP_CAMERA = "top"
-HOME_CAMERA = "top_home"
-WRIST_CAMERA = "wrist"
-# Keys of the env's ``obs["depth"]`` (``config.depth_camera``): the top camera's depth image as
-# float32 (H, W, 1) heights above the table top, metres; the dataset stores it as
-# ``image_key(TOP_DEPTH_CAMERA)`` etc., flagged as a LeRobot depth map.
-TOP_DEPTH_CAMERA = "top_depth"
-HOME_DEPTH_CAMERA = "top_home_depth"
-
-
-def image_key(camera: str) -> str:
-    """The LeRobot feature key of an env camera, e.g. ``"observation.images.top_home"``."""
-    return f"{OBS_IMAGES}.{camera}"
-
-
-# What EAM predicts from: the top image taken at reset, with the parked arm outside the view.
-HOME_IMAGE_KEY = image_key(HOME_CAMERA)
-# The home view's depth (heights above the table top, metres), what a depth policy reads beside it.
-HOME_DEPTH_KEY = image_key(HOME_DEPTH_CAMERA)
 
 # A generated dataset's record of its generation parameters, env config included, relative to
 # the dataset root (written by ``datasets_gen``).
 GENERATION_FILE = "meta/eam_generation.json"
-
-
-@dataclass
-class GraspSchedule:
-    """Fixed-duration hover / descend / close / lift / hold schedule, in control steps at :data:`DEFAULT_FPS`.
-
-    The scripted expert and the EAM action head both turn one grasp point into per-step actions
-    through :meth:`lerobot_eam.envs.schedule.schedule_action`, so demonstrations and policy
-    rollouts execute exactly the same motion.
-
-    Heights are TCP heights above the table top (base-frame z), metres.
-    """
-
-    hover_height_m: float = 0.12
-    lift_height_m: float = 0.22
-    approach_steps: int = 16
-    descend_steps: int = 6
-    close_steps: int = 6
-    lift_steps: int = 9
-    hold_steps: int = 4
-
-    def scaled_to_fps(self, fps: int) -> GraspSchedule:
-        """The same motion at another control rate, Hz (the step counts above are at :data:`DEFAULT_FPS`)."""
-        k = fps / DEFAULT_FPS
-        steps = ("approach_steps", "descend_steps", "close_steps", "lift_steps", "hold_steps")
-        return replace(self, **{name: max(1, round(getattr(self, name) * k)) for name in steps})
-
-    @property
-    def total_steps(self) -> int:
-        return self.approach_steps + self.descend_steps + self.close_steps + self.lift_steps + self.hold_steps
 
 
 # Fields added after datasets were recorded without them, whose defaults behave as before: at their
@@ -187,7 +129,7 @@ class PandaGraspConfig(WorkspaceConfig):
     rotation: str = "none"
     distractors: int = 0
     region: str = "full"
-    image_size: int = 64
+    image_size: int = IMAGE_SIZE_PX
     live_camera: bool = True
     home_camera: bool = True
     wrist_camera: bool = False
@@ -383,32 +325,6 @@ class PandaGraspConfig(WorkspaceConfig):
         return cls(**values)
 
 
-def grasp_height_for(object_half_height_m: float) -> float:
-    """TCP height at which to grasp a box of that half height standing on the table, base-frame z
-    above the table top, metres: its mid height, never below :data:`MIN_GRASP_HEIGHT_M` (the finger
-    tips reach below the TCP and must clear the table)."""
-    return max(float(object_half_height_m), MIN_GRASP_HEIGHT_M)
-
-
-def grasp_region_half_for(obj: str, object_half_size_m) -> tuple[float, float]:
-    """Half extents (along object x, y) of the grasp region of a box of those half extents, object
-    frame, metres: the top face inset by 5 mm, along a rectangle's long axis also by the finger
-    half-width (1 cm), so that both fingers land on the object. ``obj`` is ``"cube"`` or ``"rect"``."""
-    hx, hy = float(object_half_size_m[0]), float(object_half_size_m[1])
-    if obj == "rect":
-        return hx - 0.01, hy - 0.005
-    return hx - 0.005, hy - 0.005
-
-
-def object_frame_offset_m(px: float, py: float, x: float, y: float, yaw: float) -> tuple[float, float]:
-    """Base-frame point (px, py) in the frame of an object at base-frame pose (x, y, yaw): its offset
-    (u along the object's x axis, v along its y axis) from the object's centre, metres, as
-    :func:`grasp_region_half_for` bounds it."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    dx, dy = px - x, py - y
-    return c * dx + s * dy, -s * dx + c * dy
-
-
 def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
     """The env config a dataset was generated with, from its :data:`GENERATION_FILE`.
 
@@ -431,21 +347,23 @@ def recorded_env_config(dataset_root: str | Path) -> PandaGraspConfig | None:
     return PandaGraspConfig(**{k: v for k, v in env.items() if k in known})
 
 
+# The config's own names, then the ones it re-exports from their homes (``lerobot_eam.envs.features``,
+# ``lerobot_eam.envs.grasp_geometry``) for modules that read them beside the config.
 __all__ = [
     "DEFAULT_FPS",
     "GENERATION_FILE",
-    "GRIPPER_OPENING_M",
-    "HOME_DEPTH_KEY",
-    "HOME_IMAGE_KEY",
-    "MAX_SIZE_JITTER",
-    "OBJECT_HALF_SIZES_M",
-    "OBJECT_HEIGHT_RANGE_M",
+    "OBJECTS",
+    "RANDOM_HEIGHT",
+    "ROTATIONS",
     "START_POSES",
     "GraspSchedule",
     "PandaGraspConfig",
-    "grasp_height_for",
-    "grasp_region_half_for",
-    "image_key",
-    "object_frame_offset_m",
     "recorded_env_config",
+    "HOME_CAMERA",
+    "HOME_DEPTH_KEY",
+    "HOME_IMAGE_KEY",
+    "MIN_GRASP_HEIGHT_M",
+    "WRIST_CAMERA",
+    "grasp_height_for",
+    "image_key",
 ]

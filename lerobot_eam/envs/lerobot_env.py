@@ -26,7 +26,8 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.processor import ObservationProcessorStep, PolicyProcessorPipeline
 from lerobot.utils.constants import ACTION, OBS_STATE, OBS_STR
 
-from lerobot_eam.envs.configuration import PandaGraspConfig, image_key
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.features import TCP_DIM, image_key
 from lerobot_eam.errors import reported_by_cli
 
 DEPTH_OBS_KEY = "depth"
@@ -110,8 +111,8 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
         n = self.image_size
         cams = self.camera_names
         self.features = {
-            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(5,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(5,)),
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(TCP_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(TCP_DIM,)),
             **{f"pixels/{c}": PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 3)) for c in cams},
             **{c: PolicyFeature(type=FeatureType.VISUAL, shape=(n, n, 1)) for c in self.depth_camera_names},
         }

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from lerobot_eam.envs.configuration import GRIPPER_OPENING_M
-from lerobot_eam.workspace import Workspace
+from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M
+from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace
 
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
@@ -142,7 +142,7 @@ def _scene_xml(spec: SceneSpec) -> str:
   <visual>
     <!-- No shadows, no multisampling: 20x faster software rendering, images stay crisp. -->
     <quality shadowsize="0" offsamples="0"/>
-    <global offwidth="{max(spec.render_width_px, ws.width_px, 64)}" offheight="{max(spec.render_height_px, ws.height_px, 64)}"/>
+    <global offwidth="{max(spec.render_width_px, ws.width_px, IMAGE_SIZE_PX)}" offheight="{max(spec.render_height_px, ws.height_px, IMAGE_SIZE_PX)}"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
   </visual>
   <worldbody>
