@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M
+from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M, OBJECT_HALF_SIZES_M
 from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace
 
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
@@ -64,7 +64,7 @@ class SceneSpec:
     """
 
     workspace: Workspace
-    target_half_size_m: tuple[float, float, float] = (0.02, 0.02, 0.02)
+    target_half_size_m: tuple[float, float, float] = OBJECT_HALF_SIZES_M["cube"]
     num_distractors: int = 0
     include_objects: bool = True
     wrist_camera: bool = False
