@@ -6,7 +6,7 @@ Prints the relative error ||f(g x) - g f(x)|| / ||g f(x) - mean|| (disk of radiu
 see lerobot_eam.backbones.equivariance) for 45 and 90 degree rotations, for every backbone with
 and without ``antialias`` at each depth, with two ratios of the 45-degree error: to the plain UNet
 with the same ``antialias`` setting (same topology) and to the plain UNet without anti-aliasing
-(the thesis' max-pool UNet, the control before issue 12).
+(the thesis' max-pool UNet, the control for anti-aliasing).
 """
 
 from __future__ import annotations

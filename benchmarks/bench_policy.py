@@ -7,13 +7,13 @@ median training step (batch 16, 64x64, forward + backward + Adam) and median ``s
 latency (batch 1, decode included), timed round-robin in one run (the machine has slow phases of
 minutes, so each round times every config once), with ratios to unet.
 
-``--old-c8-expansion`` adds a row "C8, old expansion": C8 with the steerable weight expansion used
-before issue 11 (the base weight gathered by the whole Cayley table, whose backward accumulates
+``--old-c8-expansion`` adds a row "C8, old expansion": C8 with the earlier steerable weight
+expansion (the base weight gathered by the whole Cayley table, whose backward accumulates
 duplicate indices in a thread-dependent order), to time the reproducible expansion against it.
 
 ``--antialias-rows`` adds "unet, antialias" and "C8 exported, antialias" (``--policy.antialias=true``:
 blur pooling, SiLU, low-passes), so one run prints the exported anti-aliased C8's latency against
-the default (max-pool) unet's (issue 12's bar: <= 1.5) and the cost of anti-aliasing. Every row
+the default (max-pool) unet's (the bar: at most 1.5 times) and the cost of anti-aliasing. Every row
 sets ``antialias`` explicitly: the plain rows are the max-pool networks, the anti-aliased C8 is the
 policy's default C8 (``EAMConfig.antialias`` resolves to on for C8).
 """

@@ -527,7 +527,7 @@ def test_c8_backbone_more_equivariant_at_45_degrees_than_plain_unet():
 
 
 def test_antialiased_c8_at_default_depth_is_near_the_45_degree_target():
-    """Issue 12's bar at the default depth 3: C8 with ``antialias=True`` about 0.3x the max-pool plain UNet.
+    """At the default depth 3, C8 with ``antialias=True`` errs at 45 degrees at most 0.33x as much as the max-pool plain UNet.
 
     Without anti-aliasing the resolution changes alias (2x2 max pool, ReLU harmonics on the 8x8
     bottleneck) and C8 is barely better than the plain UNet (4 seeds here to stay fast).
