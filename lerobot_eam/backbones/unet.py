@@ -31,9 +31,9 @@ low-passes the bilinear up-sampling, uses the smooth SiLU instead of the ReLU an
 activations of the coarse levels (from level :data:`LOWPASS_FROM_LEVEL`, a quarter of the
 resolution: there the band limit matters most and a filter costs a sixteenth of a full-resolution
 one). All kernels are D4-symmetric, so 90-degree rotations and mirrors stay exact. The default,
-``antialias=False``, is the thesis' max-pool ReLU topology, where C8's 45-degree advantage over the
-plain UNet mostly vanishes at depth 3 (RESULTS.md, "Backbones: equivariance at init",
-``benchmarks/bench_equivariance.py``). Plain convs use He initialisation like the group convs, so
+``antialias=False``, is the thesis' max-pool ReLU topology (what anti-aliasing changes at 45
+degrees: ``benchmarks/bench_equivariance.py``, RESULTS.md section "Backbones: equivariance at
+init"). Plain convs use He initialisation like the group convs, so
 both start from comparable activation scales.
 """
 

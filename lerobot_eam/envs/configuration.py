@@ -87,8 +87,7 @@ class PandaGraspConfig(WorkspaceConfig):
         live_camera: return the live top image every step (key ``top``). Off, steps render
             nothing and only ``top_home`` (rendered once, at reset) is returned: all a map
             policy that plans once from the home view reads, and much cheaper per step
-            (offscreen rendering dominates a step on CPU; RESULTS.md, "Env and recording
-            throughput").
+            (offscreen rendering dominates a step on CPU).
         home_camera: also return the top image taken at reset (key ``top_home``): once the arm
             moves it hides the workspace, and EAM predicts from the unoccluded home view.
         wrist_camera: also return an eye-in-hand image (key ``wrist``), same size.
@@ -109,11 +108,9 @@ class PandaGraspConfig(WorkspaceConfig):
         render_size: side of ``render()`` frames (overview camera), pixels.
         yaw_tolerance_deg: the largest grasp yaw error, degrees, that ``is_reached`` and
             ``is_aimed`` accept (errors reduced modulo :attr:`grasp_yaw_period_rad`). The default
-            is the largest offset of ``benchmarks/bench_yaw_tolerance.py``'s grid at which the
-            scripted expert, its grasp yaw deliberately off by that much, still lifted every
-            randomly rotated rectangle (RESULTS.md, "Yaw tolerance"). Past it the lift rate
-            falls although the open fingers still straddle the rectangle up to a larger offset:
-            the grasp's physics, not the geometric bound, sets the tolerance.
+            is the largest yaw offset at which the scripted expert still lifts every randomly
+            rotated rectangle (``benchmarks/bench_yaw_tolerance.py``; RESULTS.md, section
+            "Yaw tolerance").
         episode_log: if set, a JSONL file to which every finished episode appends its seed, true
             target pose and half size, TCP and commanded (x, y) at the close, the TCP's and the
             commanded yaw error at the close (``yaw_error_deg``, ``cmd_yaw_error_deg``), the TCP's

@@ -136,11 +136,11 @@ def _scene_xml(spec: SceneSpec) -> str:
   <include file="franka_assets/assets.xml"/>
   <compiler angle="radian" autolimits="true"/>
   <!-- Elliptic friction cone with impratio 10 is what keeps a grasped object from sliding out:
-       with MuJoCo's default cone a held box slid out of the fingers within 10 s, and gravity
-       compensation alone did not prevent it. -->
+       with MuJoCo's default cone a held box slides out of the fingers, gravity compensation or
+       not. -->
   <option timestep="0.002" cone="elliptic" impratio="10" integrator="implicitfast"/>
   <visual>
-    <!-- No shadows, no multisampling: 20x faster software rendering, images stay crisp. -->
+    <!-- No shadows, no multisampling: software rendering is far cheaper, images stay crisp. -->
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="{max(spec.render_width_px, ws.width_px, IMAGE_SIZE_PX)}" offheight="{max(spec.render_height_px, ws.height_px, IMAGE_SIZE_PX)}"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
@@ -212,9 +212,9 @@ def build_model(spec: SceneSpec) -> mujoco.MjModel:
     return model
 
 
-# Stock arm servos (kp 870/120, joint damping 100/10) lag the IK targets by up to 16 cm at
-# 0.8 m/s and swing the hand up to 0.6 m on the way; these gains track a straight line within
-# ~3 cm velocity lag and settle to < 1 mm in 0.3 s (measured with the expert's motions).
+# The stock arm servos (kp 870/120, joint damping 100/10) lag the IK targets by centimetres at the
+# speed limits and swing the hand off the straight line; these stiffer gains keep the TCP on the
+# commanded line, so that the grasp lands where it was planned.
 ARM_SERVO_KP = 3000.0
 ARM_SERVO_KV = 100.0
 ARM_JOINT_DAMPING = 20.0
