@@ -29,6 +29,7 @@ import types
 import numpy as np
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.utils.constants import ACTION, OBS_STATE
 
 import lerobot_eam  # noqa: F401
 from lerobot_eam.backbones import GroupConv, count_parameters
@@ -47,8 +48,8 @@ def make_policy(backbone: str, antialias: bool = False) -> EAMPolicy:
         backbone=backbone,
         antialias=antialias,
         input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, N, N)),
-                        "observation.state": PolicyFeature(FeatureType.STATE, (TCP_DIM,))},
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (TCP_DIM,))},
+                        OBS_STATE: PolicyFeature(FeatureType.STATE, (TCP_DIM,))},
+        output_features={ACTION: PolicyFeature(FeatureType.ACTION, (TCP_DIM,))},
     )
     return EAMPolicy(cfg)
 
@@ -119,8 +120,8 @@ def main() -> None:
         policies["unet aa"], policies["C8 aa"] = make_policy("unet", antialias=True), make_policy("C8", antialias=True)
     opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
     g = torch.Generator().manual_seed(0)
-    batch = {IMG: torch.rand(16, 3, N, N, generator=g), "action": torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
-    obs = {IMG: torch.rand(1, 3, N, N, generator=g), "observation.state": torch.zeros(1, TCP_DIM)}
+    batch = {IMG: torch.rand(16, 3, N, N, generator=g), ACTION: torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
+    obs = {IMG: torch.rand(1, 3, N, N, generator=g), OBS_STATE: torch.zeros(1, TCP_DIM)}
     train_t = {bb: [] for bb in policies}
     lat_t = {name: [] for name, *_ in configs}
     for bb, p in policies.items():  # warm-up

@@ -59,11 +59,12 @@ class PandaGraspEnv(gym.Env):
     """Franka Panda grasping one target box among distractors, seen by an aligned top camera.
 
     Observation (dict):
-        ``pixels``: ``{"top": uint8 (H, W, 3)}`` live top image if ``config.live_camera``; plus ``"top_home"`` (image taken at
-        reset, arm parked outside the view) if ``config.home_camera``; plus ``"wrist"`` if
-        ``config.wrist_camera``.
-        ``agent_pos``: float32 [x, y, z, yaw, gripper] (:data:`~lerobot_eam.envs.features.TCP_FIELDS`) of the TCP (base frame, m, rad;
-        gripper 0 open .. 1 closed, measured from the finger joints).
+        ``pixels``: ``{"top": uint8 (H, W, 3)}`` live top image if ``config.live_camera``; plus
+        ``"top_home"`` (image taken at reset, arm parked outside the view) if ``config.home_camera``;
+        plus ``"wrist"`` if ``config.wrist_camera``.
+        ``agent_pos``: float32 [x, y, z, yaw, gripper] of the TCP (base frame, m, rad; gripper 0
+        open .. 1 closed, measured from the finger joints), fields
+        :data:`~lerobot_eam.envs.features.TCP_FIELDS`.
         ``depth`` (only if ``config.depth_camera``): ``{"top_depth": float32 (H, W, 1)}`` the live top
         camera's depth as heights above the table top (base-frame z, metres; the table is 0) if
         ``config.live_camera``, plus ``"top_home_depth"`` (taken at reset) if ``config.home_camera``.
@@ -71,20 +72,21 @@ class PandaGraspEnv(gym.Env):
     Action: float32 [x, y, z, yaw, gripper]: absolute TCP target in the base frame, clipped to
         safe bounds. ``step`` moves the commanded TCP towards it along a straight line under the
         speed limits, solves IK with mink and runs the physics.
-    Info (the metrics are :class:`~lerobot_eam.envs.metrics.GraspOutcome`'s): ``is_success`` (target lifted >= ``success_lift_m`` and held between the fingers for
-        ``success_hold_steps`` steps), ``is_reached`` (the thesis metric extended by the yaw: when
-        the gripper was told to close, the TCP was inside the target's grasp region *and* its yaw
-        within ``config.yaw_tolerance_deg`` of the target's), ``is_aimed`` (the commanded (x, y) at
-        that moment was inside the grasp region of the object's reset pose *and* the commanded yaw
+    Info (kept by :class:`~lerobot_eam.envs.metrics.GraspOutcome`): ``is_success`` (target lifted
+        >= ``success_lift_m`` and held between the fingers for ``success_hold_steps`` steps),
+        ``is_reached`` (the thesis metric extended by the yaw: when the gripper was told to close,
+        the TCP was inside the target's grasp region *and* its yaw within
+        ``config.yaw_tolerance_deg`` of the target's), ``is_aimed`` (the commanded (x, y) at that
+        moment was inside the grasp region of the object's reset pose *and* the commanded yaw
         within the tolerance of its reset yaw: the policy's aim, whatever the arm then hit),
         ``yaw_error_deg`` (the TCP's yaw against the target's current yaw at that moment) and
         ``cmd_yaw_error_deg`` (the commanded yaw against the target's reset yaw), both degrees in
         [0, period/2] modulo the target's
-        :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`, and
-        :data:`~lerobot_eam.envs.metrics.NOT_CLOSED` until the gripper closes; ``height_error_mm`` (|TCP z - the object's
-        grasp height| at that moment, :meth:`grasp_height_now`) and ``cmd_height_error_mm`` (the
-        same for the commanded z), millimetres, :data:`~lerobot_eam.envs.metrics.NOT_CLOSED` until the gripper closes;
-        ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
+        :attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_yaw_period_rad`;
+        ``height_error_mm`` (|TCP z - the object's grasp height| at that moment,
+        :meth:`grasp_height_now`) and ``cmd_height_error_mm`` (the same for the commanded z),
+        millimetres; all four errors :data:`~lerobot_eam.envs.metrics.NOT_CLOSED` until the gripper
+        closes; ``target_pose`` [x, y, yaw] at reset, ``ik_error_m``.
         The thesis' velocity-baseline metrics (chapter 6): ``is_stopped`` (the gripper has been
         told to close: a velocity policy's stop) and ``is_thesis_success`` (the TCP was inside the
         target's grasp region, below its top face, at that first close, or, if it never closed,
@@ -143,9 +145,7 @@ class PandaGraspEnv(gym.Env):
         self._target_half_size_m = np.array(config.object_half_size_m, dtype=np.float64)
         self._tcp_site = self.model.site("tcp").id
         self._distractor_geoms = [self.model.geom(f"distractor_{i}_geom").id for i in range(config.distractors)]
-        self._distractor_qpos_adr = [
-            self.model.joint(f"distractor_{i}_joint").qposadr[0] for i in range(config.distractors)
-        ]
+        self._distractor_qpos_adr = [self.model.joint(f"distractor_{i}_joint").qposadr[0] for i in range(config.distractors)]
         n = config.image_size
         self.cameras = EnvCameras(self.model, self.data, n, config.render_size, wrist=scene.wrist_camera)
 
