@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from datasets_gen import options
-from datasets_gen.generate import GenerationConfig
+from datasets_gen.config import GenerationConfig, GenerationError
 from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import OBJECTS, ROTATIONS, PandaGraspConfig
 
@@ -84,9 +84,12 @@ def _merge_parser() -> argparse.ArgumentParser:
 def _repair_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m datasets_gen repair",
-        description="Roll back the episode a killed generator was writing, leaving the committed ones (what every run does first).",
+        description="Roll back the episode a killed generator was writing (what every run does first; only files the "
+        "generator writes are removed), then read every committed episode file and name those that do not load.",
     )
     p.add_argument("--root", required=True, help="the dataset")
+    p.add_argument("--drop-unreadable", action="store_true",
+                   help="drop the episodes whose files do not load, listing them (a --resume regenerates them)")
     return p
 
 
@@ -106,7 +109,10 @@ def _generate(argv: list[str]) -> tuple[dict, str]:
     a = _generate_parser().parse_args(argv)
     run = RunOptions(**options.values(a, RunOptions, RunOptions.__dataclass_fields__))
     root = run.root or os.path.join(run.hub_dir or default_hub_dir(), a.repo_id)
-    env_cfg = PandaGraspConfig(**options.values(a, PandaGraspConfig, ENV_FLAGS))
+    try:
+        env_cfg = PandaGraspConfig(**options.values(a, PandaGraspConfig, ENV_FLAGS))
+    except ValueError as e:
+        raise GenerationError(options.name_flags(str(e), ENV_FLAGS)) from None
     cfg = GenerationConfig(root=str(Path(root)), env=env_cfg, **options.values(a, GenerationConfig, GENERATION_FLAGS))
     shard = Shard.parse(run.shard) if run.shard else None
     record = generate(cfg, resume=run.resume, progress=not run.no_progress, workers=run.workers, shard=shard)
@@ -115,8 +121,6 @@ def _generate(argv: list[str]) -> tuple[dict, str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    from datasets_gen.generate import GenerationError
-
     try:
         if argv and argv[0] == "push":
             from datasets_gen.push import push
@@ -130,11 +134,13 @@ def main(argv: list[str] | None = None) -> int:
             a = _merge_parser().parse_args(argv[1:])
             record, root = merge(a.roots, a.root), a.root
         elif argv and argv[0] == "repair":
-            from datasets_gen.generate import open_dataset, read_generation_record
+            from datasets_gen.root import repair
 
             a = _repair_parser().parse_args(argv[1:])
-            open_dataset(a.root)
-            record, root = read_generation_record(Path(a.root)), a.root
+            record, report = repair(a.root, drop_unreadable=a.drop_unreadable)
+            root = a.root
+            for line in report:
+                print(f"[datasets_gen] {line}")
         else:
             record, root = _generate(argv[1:] if argv and argv[0] == "generate" else argv)
     except (GenerationError, ValueError) as e:

@@ -15,18 +15,16 @@ import os
 import shutil
 from pathlib import Path
 
-from datasets_gen.generate import (
+from datasets_gen.config import GenerationError
+from datasets_gen.record import (
     GENERATION_FILE,
-    GenerationError,
-    LockedRoot,
     config_from_record,
     first_episode,
     read_generation_record,
-    repair_root,
-    swap_paths,
     write_card,
     write_record,
 )
+from datasets_gen.root import LockedRoot, check_committed, repair_root, swap_paths
 
 
 def merge(roots: list[str | Path], out: str | Path) -> dict:
@@ -88,6 +86,8 @@ def merge_locked(roots: list[Path], out: Path) -> dict:
 
     records = [read_generation_record(r) if r.exists() else None for r in roots]
     order = _check_parts(roots, records)
+    for path, rec in zip(roots, records, strict=True):
+        check_committed(path, rec)  # LeRobot's merge would fail deep inside on an unreadable file
     if out.exists() and out not in roots:
         raise GenerationError(f"{out} already exists: choose another --root for the merged dataset")
     ordered = [records[i] for i in order]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import typing
 from collections.abc import Iterable, Mapping
 from types import NoneType, UnionType
@@ -76,10 +77,21 @@ def add_fields(
         parser.add_argument(flag_name(name), **kwargs)
 
 
+def name_flags(message: str, names: Iterable[str]) -> str:
+    """``message`` with a leading field name of ``names`` (``object_height must be ...``) written as its flag.
+
+    Config classes name their fields; a command-line user typed the flags.
+    """
+    for name in sorted(names, key=len, reverse=True):
+        if re.match(rf"{name}\b", message):
+            return flag_name(name) + message[len(name):]
+    return message
+
+
 def values(ns: argparse.Namespace, cls: type, names: Iterable[str]) -> dict[str, Any]:
     """The parsed values of the flags :func:`add_fields` added for ``names``, as constructor kwargs."""
     fields = {f.name for f in dataclasses.fields(cls)}
     return {name: getattr(ns, name) for name in names if name in fields}
 
 
-__all__ = ["add_fields", "cli", "flag_name", "values"]
+__all__ = ["add_fields", "cli", "flag_name", "name_flags", "values"]

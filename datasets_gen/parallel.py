@@ -1,6 +1,6 @@
 """``--workers N``: the remaining episodes split into N contiguous slices, one process each, then merged.
 
-Each worker is a serial generator (:func:`datasets_gen.generate.generate_slice`) writing its slice
+Each worker is a serial generator (:func:`datasets_gen.serial.generate_slice`) writing its slice
 into ``<root>.parts/episodes-<start>-<stop>``, with the same per-episode crash safety as a serial
 run; a killed run leaves those parts, and ``--resume`` with the same ``--workers`` completes them.
 The parts (and an existing partial dataset at ``root``) are merged in episode order by
@@ -24,18 +24,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from datasets_gen.generate import (
-    GENERATION_FILE,
-    GenerationConfig,
-    GenerationError,
-    LockedRoot,
-    _DeferredSigint,
-    check_record,
-    generate_slice,
-    repair_root,
-    write_card,
-)
+from datasets_gen.config import GenerationConfig, GenerationError
 from datasets_gen.merge import merge_locked
+from datasets_gen.record import GENERATION_FILE, write_card
+from datasets_gen.root import LockedRoot, check_committed, check_record, repair_root
+from datasets_gen.serial import DeferredSigint, generate_slice, missing_keys
 
 logger = logging.getLogger(__name__)
 _POLL_S = 0.5
@@ -67,6 +60,9 @@ def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, r
             f"complete them, or delete {parts}"
         )
     check_record(root, record, cfg, 0, cfg.num_episodes, resume)
+    if record is not None:
+        check_committed(root, record)
+        record = _fill_dropped(cfg, root, record, progress)
     done = len(record["episodes"]) if record else 0
     ranges = split_range(done, cfg.num_episodes, workers)
     if not ranges:
@@ -88,7 +84,7 @@ def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, r
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=len(ranges), mp_context=multiprocessing.get_context("spawn"), initializer=_die_with_parent
     )
-    with _DeferredSigint("the workers finish their current episode; --resume completes the run"), pool:
+    with DeferredSigint("the workers finish their current episode; --resume completes the run"), pool:
         futures = [
             pool.submit(_work, dataclasses.replace(cfg, root=str(p)), a, b, f"{i}/{len(ranges)}")
             for i, (p, (a, b)) in enumerate(zip(part_roots, ranges, strict=True))
@@ -115,6 +111,17 @@ def _generate_parallel_locked(cfg: GenerationConfig, root: Path, workers: int, r
         len(ranges), (t_first or t_workers) - t0, cfg.num_episodes - done, t_workers - t0, time.perf_counter() - t_workers,
     )
     return merged
+
+
+def _fill_dropped(cfg: GenerationConfig, root: Path, record: dict, progress: bool) -> dict:
+    """Regenerate, serially and in place, the episodes ``repair --drop-unreadable`` dropped before the
+    root's last one, so the episodes still to do are one contiguous tail the workers can split."""
+    position = {k: i for i, k in enumerate(cfg.episode_keys())}
+    end = max((position[(e["location"], e["grasp"])] + 1 for e in record["episodes"]), default=0)
+    if not missing_keys(cfg, record, 0, end):
+        return record
+    logger.info("%s: regenerating the dropped episodes before episode %d in this process", root, end)
+    return generate_slice(cfg, 0, end, resume=True, progress=progress)
 
 
 def _committed(part: Path) -> int:

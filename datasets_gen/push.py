@@ -5,7 +5,8 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from datasets_gen.generate import GenerationError, LockedRoot, repair_root
+from datasets_gen.config import GenerationError
+from datasets_gen.root import LockedRoot, check_committed, repair_root
 from datasets_gen.store import PENDING_DIR
 
 
@@ -20,7 +21,9 @@ def push(root: str, hub_dir: str, repo_id: str, to_hub: bool = False, overwrite:
     if not (src / "meta" / "info.json").exists():
         raise GenerationError(f"{src} is not a LeRobotDataset (meta/info.json missing)")
     with LockedRoot(src):
-        repair_root(src)  # never publish an episode a killed generator left half-written
+        record = repair_root(src)  # never publish an episode a killed generator left half-written
+        if record is not None:
+            check_committed(src, record)  # nor one whose files no longer load
     dst = Path(hub_dir) / repo_id
     if dst.resolve() != src.resolve():
         if dst.exists():

@@ -18,6 +18,13 @@ always starts new data, metadata and video files and never rewrites old ones), b
 :func:`repair` runs on reopen: when the record does not count the episode the snapshot was taken
 for, every path the session added is removed and the snapshot restored, so the dataset is
 exactly the committed one. Nothing is copied per episode beyond those small metadata files.
+A rollback removes only the files a writer session writes (:data:`WRITER_PATHS`: LeRobot's data,
+episode-metadata and video files, its temporary frame images, the metadata files and this
+package's temporary files): anything else that appeared in the root since, such as a user's notes
+or plots, stays where it is.
+
+The same transaction drops episodes (:mod:`datasets_gen.drop`): there the commit lowers the
+record's count, and the files the drop replaced (``obsolete``) are removed once it has happened.
 """
 
 from __future__ import annotations
@@ -28,12 +35,24 @@ import fcntl
 import json
 import os
 import shutil
-from collections.abc import Iterator
-from pathlib import Path
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from fnmatch import fnmatchcase
+from pathlib import Path, PurePosixPath
 
 PENDING_DIR = ".eam_pending"
 _SNAPSHOT_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", "README.md")
 _EPISODES_META = "meta/episodes"
+# What a writer session (LeRobot's writer and this package) may add to a root, as path patterns
+# relative to it, matched component by component ("**" as the last one: anything below).
+WRITER_PATHS = (
+    "data", "data/chunk-*", "data/chunk-*/file-*.parquet",
+    "meta", "meta/episodes", "meta/episodes/chunk-*", "meta/episodes/chunk-*/file-*.parquet",
+    "meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/eam_generation.json", "README.md",
+    "videos", "videos/*", "videos/*/chunk-*", "videos/*/chunk-*/file-*.mp4",
+    "images", "images/**",
+    ".*.tmp", "meta/.*.tmp", "meta/episodes/chunk-*/.*.tmp",
+)
 
 
 class RootLockedError(RuntimeError):
@@ -94,6 +113,19 @@ def _entries(root: Path) -> list[str]:
     )
 
 
+def written_by_writer(rel: str) -> bool:
+    """Whether ``rel`` (a path relative to a root) is one a writer session may have written."""
+    parts = PurePosixPath(rel).parts
+    for pattern in WRITER_PATHS:
+        pat = PurePosixPath(pattern).parts
+        if pat[-1] == "**":
+            if len(parts) > len(pat) - 1 and all(fnmatchcase(p, q) for p, q in zip(parts, pat[:-1], strict=False)):
+                return True
+        elif len(parts) == len(pat) and all(fnmatchcase(p, q) for p, q in zip(parts, pat, strict=True)):
+            return True
+    return False
+
+
 def _snapshot_files(root: Path) -> list[str]:
     episodes = sorted(str(p.relative_to(root)) for p in (root / _EPISODES_META).glob("*/*.parquet"))
     return [rel for rel in _SNAPSHOT_FILES if (root / rel).exists()] + episodes
@@ -130,66 +162,126 @@ def compact_episode_metadata(root: Path) -> None:
             f.unlink()
 
 
-def begin_episode(root: Path, committed: int) -> None:
-    """Snapshot ``root`` before a writer session that will add episode number ``committed``."""
+def begin(root: Path, committed: int, commits_at: int, obsolete: Iterable[str] = ()) -> None:
+    """Snapshot ``root`` before a write that the record commits by going from ``committed`` to ``commits_at`` episodes.
+
+    ``obsolete``: files (relative to the root) the write replaces, removed once it has committed.
+    """
     tmp = root / (PENDING_DIR + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     for rel in _snapshot_files(root):
         shutil.copy2(root / rel, tmp / rel.replace("/", "__"))
-    (tmp / "state.json").write_text(json.dumps({"committed": committed, "entries": _entries(root)}))
+    state = {"committed": committed, "commits_at": commits_at, "entries": _entries(root), "obsolete": sorted(obsolete)}
+    (tmp / "state.json").write_text(json.dumps(state))
     os.replace(tmp, root / PENDING_DIR)
+
+
+def begin_episode(root: Path, committed: int) -> None:
+    """Snapshot ``root`` before a writer session that will add episode number ``committed``."""
+    begin(root, committed, committed + 1)
 
 
 def end_episode(root: Path) -> None:
     """Drop the snapshot once the record counts the episode (the commit has happened)."""
-    shutil.rmtree(root / PENDING_DIR)
+    finish(root)
 
 
-def repair(root: Path, committed: int) -> bool:
-    """Undo a writer session the record does not count; returns True when something was rolled back.
+def finish(root: Path) -> list[str]:
+    """Complete a committed write: remove its obsolete files (and the folders they leave empty), drop the snapshot.
+
+    Returns the removed files, relative to the root.
+    """
+    pending = root / PENDING_DIR
+    state = json.loads((pending / "state.json").read_text())
+    removed = []
+    for rel in state.get("obsolete", []):
+        path = root / rel
+        if path.is_file() or path.is_symlink():
+            path.unlink()
+            removed.append(rel)
+            _remove_empty_parents(root, path.parent)
+    shutil.rmtree(pending)
+    return removed
+
+
+def _remove_empty_parents(root: Path, folder: Path) -> None:
+    while folder != root and written_by_writer(str(folder.relative_to(root))) and not any(folder.iterdir()):
+        folder.rmdir()
+        folder = folder.parent
+
+
+@dataclass
+class Rollback:
+    """What :func:`repair` undid: the paths the interrupted write had added (``removed``), the
+    snapshot files it put back (``restored``), and the paths added since the snapshot that no
+    writer writes, left in place (``kept``); all relative to the root."""
+
+    removed: list[str] = field(default_factory=list)
+    restored: list[str] = field(default_factory=list)
+    kept: list[str] = field(default_factory=list)
+
+
+def repair(root: Path, committed: int) -> Rollback | None:
+    """Undo a write the record does not count (or complete one it counts); returns what was rolled back, or None.
 
     ``committed``: the episodes the generation record counts.
     """
     shutil.rmtree(root / (PENDING_DIR + ".tmp"), ignore_errors=True)
     pending = root / PENDING_DIR
     if not pending.exists():
-        return False
+        return None
     state = json.loads((pending / "state.json").read_text())
-    if committed == state["committed"] + 1:  # killed after the commit, before the snapshot was dropped
-        shutil.rmtree(pending)
-        return False
+    commits_at = state.get("commits_at", state["committed"] + 1)
+    if committed == commits_at:  # killed after the commit, before the snapshot was dropped
+        finish(root)
+        return None
     if committed != state["committed"]:
         raise RuntimeError(
             f"{root}: the generation record counts {committed} episodes but the interrupted write "
             f"started at {state['committed']}; the dataset was changed by something else"
         )
     keep = set(state["entries"])
+    undone = Rollback()
     for path in sorted(root.rglob("*"), key=lambda p: len(p.parts), reverse=True):
-        rel = path.relative_to(root)
-        if rel.parts[0] == PENDING_DIR or str(rel) in keep:
+        rel = str(path.relative_to(root))
+        if path.relative_to(root).parts[0] == PENDING_DIR or rel in keep:
             continue
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
+        if not written_by_writer(rel):
+            undone.kept.append(rel)
+        elif path.is_dir() and not path.is_symlink():
+            if not any(path.iterdir()):  # a writer's folder holding something of the user's stays
+                path.rmdir()
         else:
             path.unlink()
-    for saved in pending.iterdir():
+            undone.removed.append(rel)
+    for saved in sorted(pending.iterdir()):
         if saved.name != "state.json":
-            dst = root / saved.name.replace("__", "/")
+            rel = saved.name.replace("__", "/")
+            dst = root / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(saved, dst)
+            undone.restored.append(rel)
     shutil.rmtree(pending)
-    return True
+    undone.removed.sort()
+    kept = set(undone.kept)
+    undone.kept = sorted(k for k in kept if str(PurePosixPath(k).parent) not in kept)  # a folder, not its files
+    return undone
 
 
 __all__ = [
     "PENDING_DIR",
+    "WRITER_PATHS",
+    "Rollback",
     "RootLockedError",
+    "begin",
     "begin_episode",
     "compact_episode_metadata",
     "end_episode",
+    "finish",
     "lock_path",
     "repair",
     "root_lock",
     "write_atomic",
+    "written_by_writer",
 ]

@@ -48,6 +48,7 @@ GYM_ID = "lerobot_eam/PandaGrasp-v0"
 if GYM_ID not in registry:
     register(id=GYM_ID, entry_point="lerobot_eam.envs.panda_grasp:PandaGraspEnv", max_episode_steps=PandaGraspConfig().episode_length)
 
+from lerobot_eam import cli_guard  # noqa: E402,F401  (clear last lines for --dataset.root / --policy.path mistakes)
 from lerobot_eam.envs import lerobot_env  # noqa: E402,F401  (registers env type `eam_panda`)
 from lerobot_eam.policies.cnn_lstm import configuration_cnn_lstm  # noqa: E402,F401  (registers policy type `cnn_lstm`)
 from lerobot_eam.policies.eam import configuration_eam  # noqa: E402,F401  (registers policy type `eam`)

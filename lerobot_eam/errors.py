@@ -31,3 +31,16 @@ def reported_by_cli(where: str = "") -> Iterator[None]:
         yield
     except ValueError as e:
         raise InvalidConfigError(f"{where}: {e}" if where else str(e)) from e
+
+
+class PolicyPathError(InvalidConfigError, FileNotFoundError):
+    """``--policy.path`` names a local directory without a pretrained config; the message names the one to pass.
+
+    A draccus ``DecodingError`` (``lerobot-eval`` loads the config while it parses its flags, and
+    prints this as ``error: <message>``) and a ``FileNotFoundError`` (what LeRobot raises there, for
+    callers that catch it).
+    """
+
+
+class DatasetRootError(FileNotFoundError):
+    """``--dataset.root`` names a directory that holds no LeRobot dataset (no ``meta/info.json``)."""

@@ -270,9 +270,9 @@ def test_resume_with_different_parameters_is_refused(reference, capsys):
     [
         (["--num-locations", "0"], "--num-locations must be >= 1"),
         (["--grasps-per-location", "0"], "--grasps-per-location must be >= 1"),
-        (["--region", "middle"], "region must be one of"),
-        (["--distractors", "20"], "distractors must be"),
-        (["--image-size", "4"], "image_size must be"),
+        (["--region", "middle"], "--region must be one of"),
+        (["--distractors", "20"], "--distractors must be"),
+        (["--image-size", "4"], "--image-size must be"),
     ],
 )
 def test_bad_flags_give_clear_errors(tmp_path, capsys, args, match):
