@@ -68,7 +68,7 @@ def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
     for init in ("prior", "default"):
         for seed in range(4):
             torch.manual_seed(1000 + seed)
-            policy = EAMPolicy(make_config(backbone=backbone, head_init=init, loss="l1_mse"))
+            policy = EAMPolicy(make_config(backbone=backbone, head_init=init, loss="l1_mse", map_type="gradient"))
             with torch.no_grad():
                 losses[init, seed] = float(policy.forward(batch)[0])
     target, _ = make_orientation_targets(policy.workspace, batch["action"][:, :2], batch["action"][:, 3], 8)
@@ -350,16 +350,20 @@ def _corner_batch():
     return batch
 
 
-@pytest.mark.parametrize("loss,fix", [("l1_mse", "--policy.loss=peak_l1_mse"), ("peak_l1_mse", "another --seed")])
-def test_saving_a_policy_that_learnt_no_peak_warns_with_the_fix(tmp_path, caplog, loss, fix):
-    # The fix named is one the user has not taken yet: the peak loss, else more steps or another seed.
-    policy = EAMPolicy(make_config(loss=loss)).train()
+@pytest.mark.parametrize(("loss", "map_type", "fix"), [
+    ("l1_mse", "gradient", "--policy.loss=softmax_ce --policy.map_type=gaussian"),
+    ("peak_l1_mse", "gradient", "--policy.loss=softmax_ce --policy.map_type=gaussian"),
+    ("softmax_ce", "gaussian", "Train longer (--steps)"),
+])
+def test_saving_a_policy_that_learnt_no_peak_warns_with_the_fix(tmp_path, caplog, loss, map_type, fix):
+    # The fix named is one the user has not taken yet: the default recipe, else more steps or other data.
+    policy = EAMPolicy(make_config(loss=loss, map_type=map_type)).train()
     policy.forward(_corner_batch())
     with caplog.at_level("WARNING", logger="lerobot_eam"):
         policy.save_pretrained(tmp_path / "ckpt")
     (warning,) = [r for r in caplog.records if r.levelname == "WARNING"]
     assert "no usable peak" in warning.getMessage() and fix in warning.getMessage()
-    assert (loss == "l1_mse") == ("--policy.loss=peak_l1_mse" in warning.getMessage())
+    assert (loss != "softmax_ce") == ("--policy.loss=softmax_ce" in warning.getMessage())
     assert EAMPolicy.from_pretrained(tmp_path / "ckpt") is not None  # the warning loses nothing
 
 

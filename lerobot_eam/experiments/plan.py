@@ -150,7 +150,7 @@ def train_steps(model: ModelSpec, gen: GenerationConfig) -> int | None:
 
 def _key_args(model: ModelSpec) -> dict:
     """``model.args`` as the training cache key holds them: with ``antialias`` resolved and written
-    only where it is on.
+    only where it is on, ``map_type`` / ``subpixel`` resolved and written unless ``"gradient"`` / off.
 
     ``--policy.antialias`` defaulted to off until it became the default of the groups with
     off-grid rotations (C8, C16...): an unpinned C8 must not reuse a max-pool checkpoint of an
@@ -167,6 +167,15 @@ def _key_args(model: ModelSpec) -> dict:
         antialias = default_antialias(args.get("backbone", "unet"))
     if antialias:
         args["antialias"] = True
+    # Keys made before these were options (or while they defaulted to the sigmoid-era values) lack
+    # them: the gradient target and integer decoding stay unwritten, anything else is written, so
+    # an unpinned model (today's gaussian target, sub-pixel decoding) never reuses an older checkpoint.
+    from lerobot_eam.policies.eam.configuration_eam import EAMConfig
+
+    for name, unwritten in (("map_type", "gradient"), ("subpixel", False)):
+        value = args.pop(name, getattr(EAMConfig, name))
+        if value != unwritten:
+            args[name] = value
     return args
 
 

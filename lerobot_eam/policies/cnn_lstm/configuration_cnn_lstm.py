@@ -10,6 +10,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_eam.envs.configuration import WRIST_CAMERA, GraspSchedule, PandaGraspConfig, image_key
+from lerobot_eam.envs.features import TCP_DIM
 from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalization
 from lerobot_eam.velocity_labels import VELOCITY_LABEL_FEATURES
 
@@ -171,11 +172,11 @@ class CNNLSTMConfig(PolicyConfigMixin, PreTrainedConfig):
                 f"{side}, got {shape}"
             )
         action = self.output_features.get(ACTION) if self.output_features else None
-        if action is None or tuple(action.shape) != (5,):
+        if action is None or tuple(action.shape) != (TCP_DIM,):
             got = None if action is None else tuple(action.shape)
             raise ValueError(f"cnn_lstm emits the env's 5-D TCP target [x, y, z, yaw, gripper]; the dataset's action is {got}")
         state = self.input_features.get(OBS_STATE)
-        if state is None or tuple(state.shape) != (5,):
+        if state is None or tuple(state.shape) != (TCP_DIM,):
             got = None if state is None else tuple(state.shape)
             raise ValueError(
                 f"cnn_lstm integrates its velocity from the TCP in observation.state [x, y, z, yaw, gripper], shape (5,); got {got}"

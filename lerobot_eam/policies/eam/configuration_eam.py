@@ -19,6 +19,7 @@ from lerobot_eam.envs.configuration import (
     PandaGraspConfig,
     recorded_env_config,
 )
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, TCP_DIM
 from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalization
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
@@ -35,7 +36,6 @@ DEPTH_UNIT_HINT = (
     "depth must be heights above the table in metres; LeRobotDataset returns depth in millimetres unless "
     "depth_output_unit='m': train with --dataset.depth_output_unit=m (the configs/train_eam_*.json set it)"
 )
-LEGACY_LABEL_KEY = "grasp_target"
 
 
 def default_antialias(backbone: str) -> bool:
@@ -49,98 +49,60 @@ def default_antialias(backbone: str) -> bool:
 @PreTrainedConfig.register_subclass("eam")
 @dataclass
 class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
-    """Spatially Equivariant Action Maps (thesis ch. 7).
+    """Spatially Equivariant Action Maps (thesis ch. 7): the settings of ``--policy.type=eam``.
 
     A fully convolutional backbone maps the top image (``image_key``) to an action map aligned with
-    it: with ``predict_yaw`` (default) ``num_angles`` x H x W, one map per grasp angle over
-    [0, 180) deg, otherwise 1 x H x W. The argmax is decoded through the workspace mapping to a
-    grasp point (x, y) in the base frame and, with ``predict_yaw``, the gripper yaw; the action
-    head plays the expert's hover / descend / close / lift schedule to that grasp.
-
-    Training frames: EAM learns the map from the *unoccluded* view, as in the thesis. The default
-    ``image_key`` is ``observation.images.top_home``, the reset-time top image the env repeats in
-    every frame, and the label, the grasp x, y held by every ``action`` frame of a demonstration, is
-    constant over an episode, so every frame LeRobot samples is a valid (home image, grasp point)
-    pair and all episodes, having the same length, weigh the same. (With the live ``top`` image later frames would show the arm
-    over the object.)
+    it: with ``predict_yaw`` ``num_angles`` x H x W, one map per grasp angle over [0, 180) deg,
+    otherwise 1 x H x W. Its peak is decoded through the workspace mapping to a grasp (x, y, yaw)
+    in the base frame, z from depth or fixed; the action head plays the expert's hover / descend /
+    close / lift schedule to it. The label is the grasp x, y (and yaw) every ``action`` frame of a
+    ``datasets_gen`` demonstration holds; the default image, ``observation.images.top_home``, is
+    the unoccluded top view taken at reset, repeated in every frame.
 
     Args:
         backbone: ``"unet"`` or a group name (``"C4"``, ``"C8"``, ``"D4"``...), see
             :func:`lerobot_eam.backbones.make_backbone`.
         base_width: first-level width (plain: channels; G-CNN: regular fields). ``None``: 16 channels.
         depth: down-sampling levels; image sides must be divisible by ``2**depth``.
-        padding_mode: conv padding, ``"zeros"`` (default, the thesis' CNNs), ``"reflect"``,
-            ``"replicate"`` or ``"circular"``. Zero padding shows the network the image border;
-            ``"reflect"`` hides it on the uniform table. RESULTS.md, "Translation test", compares
-            the two.
-        antialias: the anti-aliased backbone (blur pooling, low-passed up-sampling, SiLU instead of
-            ReLU, low-passed coarse-level activations; see :class:`lerobot_eam.backbones.EAMBackbone`):
-            a much smaller 45-degree equivariance error for C8 and C16. ``None`` (default): on for the
-            groups with rotations that are not grid operations (C8, C16, D8...), where it carries the
-            yaw of rotated objects (RESULTS.md, "Grasp orientation: trained on vertical rectangles
-            only": C8 lifts 98 % instead of 71.5 % of randomly rotated rectangles at 75 locations),
-            off for ``unet`` (the thesis' topology) and the exact groups (C4, D4), where it changes no
-            equivariance; RESULTS.md, "Backbones: equivariance at init", gives the errors.
-        head_init: ``"prior"`` (default) starts the map at the best constant: the 1x1 head gets
-            near-zero weights and the bias ``logit(mean target value)``, so training begins at the
-            loss of a flat map whatever the seed. ``"default"`` keeps torch's init of the head,
-            whose random offset can start the sigmoid map far from the targets; RESULTS.md,
-            "Accuracy on sample sizes", reports what that did to G-CNN trainings.
-        head_init_std: standard deviation of the ``"prior"`` head's 1x1 weights (default 1e-3:
-            near-flat, yet not zero, so gradients reach the backbone from the first step). It
-            scales the initial draw, nothing else; RESULTS.md, "Grasp orientation, findings",
-            measures 1e-3, 0.01 and 0 on D4 trainings that stayed on the flat map: each leaves
-            some draw there, so the default is kept.
-        map_type: target map, ``"gradient"`` (thesis 7.3 L1 map) or ``"one_hot"`` (Alg. steps 1-5).
-        loss: ``"peak_l1_mse"`` (default: the thesis' L1 + MSE averaged separately over the
-            target's peak block and the rest, so the peak, and with ``predict_yaw`` the angle
-            profile at the grasp pixel, weighs as much as the broad ramp:
-            :func:`lerobot_eam.policies.eam.maps.eam_loss`), ``"l1_mse"`` (thesis Eq. 7.7, one mean over the
-            map; RESULTS.md, "Accuracy on sample sizes", shows trainings it left without a peak)
-            or ``"softmax_ce"`` (image-wide softmax, Transporter).
-        predict_yaw: decode the grasp yaw from the map's angle axis (thesis 9.2). ``False`` keeps
-            the fixed-yaw head of the thesis (one map, yaw ``grasp_yaw_rad``), for comparison.
-        num_angles: angle bins ``K`` over [0, 180) deg (``predict_yaw``). A G-CNN's rotations must
-            move whole bins: K a multiple of n / 2 for C_n / D_n (C8: 4, 8, 16...), see
-            :mod:`lerobot_eam.backbones.orientation`.
-        angle_target: the target over the bins, ``"linear"`` (the two bins around the label's
-            angle, weighted by closeness: decoding recovers the angle between bins) or
-            ``"one_hot"`` (the nearest bin), :func:`lerobot_eam.policies.eam.maps.angle_weights`.
-        grasp_yaw_period_deg: the objects' grasp symmetry, degrees (180 for a rectangle, 90 for a
-            cube): every symmetric copy of the label's yaw is a target, and decoded yaws are
-            reduced to the one nearest 0. ``None`` (default): the training dataset's object (its
-            generation record; 180 without one), resolved when training starts and saved.
-        label_key: batch key whose ``[..., :2]`` is the grasp (x, y), base frame, m, and
-            ``[..., 3]`` the grasp yaw, rad (``predict_yaw``). ``"action"``
-            (default): the expert's schedule moves only z and the gripper, so every action frame
-            holds the grasp x, y, and LeRobot's pre-processor keeps ``action`` (also when it is
-            reloaded by ``--resume=true``). ``"grasp_target"`` (configs saved before) reads the
-            same values from ``action``.
-        workspace_*: the workspace rectangle, metres, base frame; ``camera_yaw_deg``: thesis 8.1
-            (:class:`~lerobot_eam.workspace.WorkspaceConfig`, the env's defaults). They must be the
-            env's: the map is decoded into this rectangle.
-        subpixel: refine the argmax to sub-pixel precision when decoding.
-        replan: ``"once"`` (decode on the first frame after ``reset()``, the thesis' protocol) or
+        kernel_size: conv kernel size, pixels.
+        padding_mode: conv padding, ``"zeros"``, ``"reflect"``, ``"replicate"`` or ``"circular"``.
+        antialias: the anti-aliased backbone (blur pooling, low-passed up-sampling, SiLU); ``None``:
+            on for groups whose rotations are not grid operations (C8, C16, D8...), off otherwise.
+        head_init: ``"prior"`` starts the map flat at the best constant (near-zero 1x1 head weights
+            of std ``head_init_std``, bias ``logit(mean target)``, 0 for ``softmax_ce``);
+            ``"default"`` keeps torch's init.
+        map_type: target map: ``"gaussian"`` (at the label's continuous pixel position, width
+            ``map_sigma_px`` pixels: it carries the sub-pixel position), ``"gradient"`` (thesis 7.3
+            L1 map) or ``"one_hot"`` (thesis Alg. 1), :mod:`lerobot_eam.policies.eam.maps`.
+        loss: ``"softmax_ce"`` (one softmax over angles x pixels, cross-entropy with the target
+            normalised to a distribution, as Transporter trains its pick map), ``"peak_l1_mse"``
+            (sigmoid map, L1 + MSE averaged separately over the target's peak block and the rest)
+            or ``"l1_mse"`` (thesis Eq. 7.7).
+        subpixel: refine the decoded peak to a fraction of a pixel
+            (:func:`lerobot_eam.policies.eam.decode.decode_pixel`).
+        predict_yaw: decode the grasp yaw from the map's angle axis; ``False`` is the thesis'
+            fixed-yaw head (one map, yaw ``grasp_yaw_rad``).
+        num_angles: angle bins ``K`` over [0, 180) deg; a G-CNN's rotations must move whole bins
+            (C_n / D_n: K a multiple of n / 2).
+        angle_target: ``"linear"`` (the two bins around the label's angle, by closeness) or
+            ``"one_hot"`` (the nearest bin).
+        grasp_yaw_period_deg: the objects' grasp symmetry, degrees (180 rectangle, 90 cube); ``None``:
+            read from the training dataset's generation record when training starts, and saved.
+        label_key: batch key whose ``[..., :2]`` is the grasp (x, y), m, and ``[..., 3]`` the yaw,
+            rad, base frame (``"action"``).
+        workspace_*, camera_yaw_deg: the workspace rectangle (base frame, m) and camera yaw
+            (:class:`~lerobot_eam.workspace.WorkspaceConfig`); they must be the env's.
+        replan: ``"once"`` (decode on the first frame of an episode, the thesis' protocol) or
             ``"every_step"``.
-        grasp_height_m / grasp_yaw_rad: TCP height (base-frame z above the table top, metres) and,
-            without ``predict_yaw``, the fixed yaw (rad) of the grasp. The height defaults to the expert's
-            (:attr:`~lerobot_eam.envs.configuration.PandaGraspConfig.grasp_height_m`).
-        schedule: the hover / descend / close / lift schedule (same as the expert's), in steps at
-            :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS`; ``fps`` (the env's control rate,
-            Hz) scales it.
-        use_depth: RGB-D input (issue H): the depth image ``depth_key`` (heights above the table
-            top, metres, (1, H, W) like the image) is a 4th input channel, a scalar field for the
-            G-CNNs (their equivariance holds exactly), and the grasp height is decoded at the
-            chosen pixel (``height_source``) instead of the fixed ``grasp_height_m``.
-        depth_key: the depth feature, default the home view's (``observation.images.top_home_depth``).
-        height_source: with ``use_depth``, how the grasp height is decoded at the chosen pixel
-            (:func:`lerobot_eam.policies.eam.decode.decode_height`): ``"depth"`` (default: the mid height of the
-            object top the depth image shows there, never below the table clearance: the expert's
-            own rule, nothing learned) or ``"learned"`` (an extra invariant output channel of the
-            backbone regressed to the label's height; RESULTS.md compares the two).
-        height_loss_weight: weight of the learned height channel's L1 loss (decimetres) beside the map
-            loss (``height_source="learned"``).
-        overlay_dir: if set, every decode writes an overlay PNG (input, map, decoded target) there.
+        grasp_height_m / grasp_yaw_rad: the fixed grasp height (TCP z above the table top, m)
+            without depth, and the fixed yaw (rad) without ``predict_yaw``.
+        schedule, fps: the hover / descend / close / lift schedule (the expert's), in steps at
+            :data:`~lerobot_eam.envs.configuration.DEFAULT_FPS`, scaled to the env's rate ``fps`` (Hz).
+        use_depth, depth_key: RGB-D input: the depth image (heights above the table top, m) is a
+            4th input channel (a scalar field for the G-CNNs) and the grasp height is decoded at the
+            chosen pixel by ``height_source``: ``"depth"`` (the mid height of the top seen there)
+            or ``"learned"`` (an extra output channel, L1-trained with ``height_loss_weight``).
+        overlay_dir, max_overlays: write an overlay PNG (input, map, decoded grasp) per decode.
 
     At training start :meth:`validate_dataset` checks the settings shared with the env (workspace,
     camera yaw, fps, grasp height, image size) against the dataset's generation record.
@@ -159,9 +121,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     antialias: bool | None = None
     head_init: str = "prior"
     head_init_std: float = 1e-3
-    map_type: str = "gradient"
+    map_type: str = "gaussian"
     map_sigma_px: float = 1.0
-    loss: str = "peak_l1_mse"
+    loss: str = "softmax_ce"
     image_key: str = HOME_IMAGE_KEY
     label_key: str = ACTION
     predict_yaw: bool = True
@@ -173,7 +135,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     height_source: str = "depth"
     height_loss_weight: float = 1.0
 
-    subpixel: bool = False
+    subpixel: bool = True
     replan: str = "once"
     grasp_height_m: float = PandaGraspConfig().grasp_height_m
     grasp_yaw_rad: float = 0.0
@@ -194,9 +156,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         from .decode import HEIGHT_SOURCES
         from .maps import ANGLE_TARGETS, MAP_KINDS
 
-        if self.label_key == LEGACY_LABEL_KEY:
+        if self.label_key == GRASP_TARGET_KEY:
             # The dataset feature is dropped by LeRobot's batch converter; `action` holds the same x, y.
-            logger.info("policy.label_key=%r: reading the same grasp x, y from 'action'", LEGACY_LABEL_KEY)
+            logger.info("policy.label_key=%r: reading the same grasp x, y from 'action'", GRASP_TARGET_KEY)
             self.label_key = ACTION
         if self.label_key == ACTION and self.normalization_mapping.get("ACTION") != NormalizationMode.IDENTITY:
             raise ValueError("policy.normalization_mapping ACTION must be IDENTITY: the grasp label is read from action, in metres")
@@ -304,10 +266,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
                 f"shape {got}: it holds no yaw labels. Train with --policy.predict_yaw=false (fixed yaw "
                 "--policy.grasp_yaw_rad), or on a datasets_gen dataset (actions [x, y, z, yaw, gripper])"
             )
-        if got != (5,):
+        if got != (TCP_DIM,):
             raise ValueError(f"EAM emits 5-D actions [x, y, z, yaw, gripper]; the dataset's action has shape {got}")
         state = self.input_features.get(OBS_STATE)
-        if state is not None and state.type is FeatureType.STATE and tuple(state.shape) != (5,):
+        if state is not None and state.type is FeatureType.STATE and tuple(state.shape) != (TCP_DIM,):
             raise ValueError(f"observation.state must be the 5-D TCP state, got shape {tuple(state.shape)}")
 
     def validate_dataset(self, dataset_meta) -> None:

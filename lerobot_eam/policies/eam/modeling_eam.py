@@ -121,11 +121,11 @@ class EAMPolicy(PreTrainedPolicy):
             return None
         mean_mm = sum(self._recent_decode_errors_mm) / len(self._recent_decode_errors_mm)
         if mean_mm > NO_PEAK_DECODE_ERROR_MM:
-            if self.config.loss == "peak_l1_mse":
-                fix = ("Train longer (--steps) or from another --seed: some initialisations stay on the flat map "
-                       "for hundreds of steps (RESULTS.md, 'Grasp orientation, findings')")
+            if (self.config.loss, self.config.map_type) == ("softmax_ce", "gaussian"):
+                fix = "Train longer (--steps), or check that the images show the object the labels point at"
             else:
-                fix = "Train longer, or use --policy.loss=peak_l1_mse (the map's peak weighs as much as its broad ramp)"
+                fix = ("Train with the default recipe, --policy.loss=softmax_ce --policy.map_type=gaussian (sigmoid "
+                       "maps can stay flat for hundreds of steps from some initialisations), or train longer")
             logger.warning(
                 "EAM decode error on the last %d training batches is %.1f mm (> %.0f mm): the action map "
                 "has no usable peak. %s", len(self._recent_decode_errors_mm), mean_mm, NO_PEAK_DECODE_ERROR_MM, fix,
