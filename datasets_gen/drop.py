@@ -19,6 +19,7 @@ import os
 from pathlib import Path
 
 from datasets_gen import store
+from datasets_gen.config import GenerationError
 from datasets_gen.record import config_from_record, write_card, write_record
 from datasets_gen.verify import load_index
 
@@ -83,7 +84,10 @@ def drop_episodes(root: Path, record: dict, drop: list[int]) -> list[dict]:
     gone = set(drop)
     keep = [r for r in rows if r["episode_index"] not in gone]
     if not keep:
-        raise ValueError(f"{root}: every episode would be dropped; regenerate the dataset instead")
+        raise GenerationError(
+            f"every committed episode of --root {root} is in a file that cannot be read, so none would be left: "
+            "regenerate the dataset into another --root"
+        )
     first = min(gone)
 
     # Frames and files of the kept episodes after the first dropped one move; record where to.

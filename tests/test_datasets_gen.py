@@ -320,3 +320,30 @@ def test_video_storage_round_trips(tmp_path):
     ws = Workspace()
     r, c = ws.pixel_index(float(item["grasp_target"][0]), float(item["grasp_target"][1]))
     assert red_mask(img)[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].any()  # lossy, but the object is where the label says
+
+
+def test_the_generator_modules_import_no_circle_and_stay_small():
+    """Every ``datasets_gen`` module is under 400 lines, and no module imports (anywhere in it, also
+    inside functions) one that imports it back, directly or through others."""
+    import ast
+
+    package = Path(__file__).resolve().parents[1] / "datasets_gen"
+    modules = {p.stem: p for p in package.glob("*.py") if p.stem != "__init__"}
+    graph = {}
+    for name, path in modules.items():
+        assert len(path.read_text().splitlines()) < 400, f"{path.name} is too long"
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module == "datasets_gen":
+                targets.update(a.name for a in node.names)  # from datasets_gen import store
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("datasets_gen."):
+                targets.add(node.module.split(".")[1])  # from datasets_gen.root import LockedRoot
+            elif isinstance(node, ast.Import):
+                targets.update(a.name.split(".")[1] for a in node.names if a.name.startswith("datasets_gen."))
+        graph[name] = {t for t in targets if t in modules and t != name}
+
+    def reaches(start, goal, seen=()):
+        return any(n == goal or (n not in seen and reaches(n, goal, (*seen, n))) for n in graph[start])
+
+    circles = sorted(name for name in graph if reaches(name, name))
+    assert not circles, f"modules in an import circle: {circles}"
