@@ -10,11 +10,12 @@ import hashlib
 from dataclasses import asdict, dataclass, field, replace
 
 from datasets_gen.options import cli
-from lerobot_eam.envs.configuration import PandaGraspConfig, image_key
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.features import GRASP_TARGET_FIELDS, GRASP_TARGET_KEY, TCP_DIM, TCP_FIELDS, image_key
 from lerobot_eam.velocity_labels import VELOCITY_LABEL_FEATURES
 
-STATE_NAMES = ["x", "y", "z", "yaw", "gripper"]
-GRASP_TARGET_KEY = "grasp_target"
+# The names of the state and action vectors a dataset stores (the env's TCP layout).
+STATE_NAMES = list(TCP_FIELDS)
 # ``grasp``: the EAM demonstrations (hover, descend, close, lift from the parked arm);
 # ``velocity``: the velocity baseline's straight approaches from a random start pose, with its labels
 # (lerobot_eam.velocity_expert).
@@ -161,10 +162,10 @@ def dataset_features(env_cfg: PandaGraspConfig, video: bool, expert: str = "gras
     depth = {"dtype": "image", "shape": (n, n, 1), "names": ["height", "width", "channels"],
              "info": {"is_depth_map": True}}
     feats.update({image_key(c): dict(depth, info=dict(depth["info"])) for c in env_cfg.depth_camera_names})
-    feats["observation.state"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
-    feats["action"] = {"dtype": "float32", "shape": (5,), "names": STATE_NAMES}
+    feats["observation.state"] = {"dtype": "float32", "shape": (TCP_DIM,), "names": STATE_NAMES}
+    feats["action"] = {"dtype": "float32", "shape": (TCP_DIM,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.
-    feats[GRASP_TARGET_KEY] = {"dtype": "float32", "shape": (4,), "names": ["x", "y", "z", "yaw"]}
+    feats[GRASP_TARGET_KEY] = {"dtype": "float32", "shape": (len(GRASP_TARGET_FIELDS),), "names": list(GRASP_TARGET_FIELDS)}
     if expert == "velocity":
         feats.update({k: {**v, "shape": tuple(v["shape"])} for k, v in VELOCITY_LABEL_FEATURES.items()})
     return feats

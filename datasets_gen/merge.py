@@ -16,6 +16,7 @@ import shutil
 from pathlib import Path
 
 from datasets_gen.config import GenerationError
+from datasets_gen.options import flag_name
 from datasets_gen.record import (
     GENERATION_FILE,
     config_from_record,
@@ -24,7 +25,7 @@ from datasets_gen.record import (
     write_card,
     write_record,
 )
-from datasets_gen.root import LockedRoot, check_committed, repair_root, swap_paths
+from datasets_gen.root import LockedRoot, check_committed, parameter_differences, repair_root, swap_paths
 
 
 def merge(roots: list[str | Path], out: str | Path) -> dict:
@@ -63,9 +64,12 @@ def _check_parts(roots: list[Path], records: list[dict | None]) -> list[int]:
             )
     ref = records[0]["identity"]
     for path, rec in zip(roots[1:], records[1:], strict=True):
-        if rec["identity"] != ref:
-            diff = sorted(k for k in {**ref, **rec["identity"]} if ref.get(k) != rec["identity"].get(k))
-            raise GenerationError(f"{roots[0]} and {path} were generated with different parameters ({', '.join(diff)})")
+        if diffs := parameter_differences(ref, rec["identity"]):
+            said = "; ".join(f"{flag_name(n)}: {a} != {b}" for n, a, b in diffs)
+            raise GenerationError(
+                f"{roots[0]} and {path} were generated with different parameters ({said}): merge only the shards of "
+                "one run"
+            )
     order = sorted(range(len(roots)), key=lambda i: first_episode(records[i]))
     pos = 0
     for i in order:

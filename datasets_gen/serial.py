@@ -29,7 +29,8 @@ from datasets_gen.config import (
 )
 from datasets_gen.record import recorded_keys, write_card, write_record
 from datasets_gen.root import check_committed, check_record, repair_root, swap_paths
-from lerobot_eam.envs.configuration import PandaGraspConfig, image_key
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.features import image_key
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
 from lerobot_eam.velocity_expert import VelocityExpert, velocity_labels
@@ -176,7 +177,7 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
                 "attempt": attempt,
                 "env_seed": location_seed,
                 "target_pose": [round(float(v), 6) for v in env.target_pose],
-                "grasp_target": [round(float(v), 6) for v in grasp],
+                GRASP_TARGET_KEY: [round(float(v), 6) for v in grasp],
                 # Only where sizes vary: the records of fixed-size datasets stay as they were.
                 **({"target_half_size_m": [round(float(v), 6) for v in env.target_half_size_m]}
                    if cfg.env.varies_object_size else {}),
@@ -184,7 +185,7 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
         record["failed_attempts"] += 1
     raise GenerationError(
         f"the expert failed {MAX_ATTEMPTS_PER_EPISODE} times at location {loc} (seed {location_seed}); "
-        "check the env parameters (region, object, distractors)"
+        "check --region, --object, --object-height, --size-jitter and --distractors"
     )
 
 

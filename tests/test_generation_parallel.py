@@ -94,7 +94,7 @@ def test_merge_refuses_parts_of_other_runs(serial, tmp_path, capsys):
     generate(cfg, shard=Shard(1, 2), progress=False)  # episode 1 of seed 4
     code = cli_main(["merge", "--roots", str(serial), str(other), "--root", str(tmp_path / "m")])
     assert code == 2
-    assert "different parameters (seed)" in capsys.readouterr().err
+    assert "different parameters (--seed: 3 != 4)" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
 
 
