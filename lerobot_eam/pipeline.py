@@ -27,7 +27,7 @@ from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.plan import ExperimentPaths
 from lerobot_eam.experiments.runner import run_experiment
 from lerobot_eam.experiments.specs import DatasetSpec, ModelSpec, TestSpec
-from lerobot_eam.experiments.store import link_dataset, machine_info, read_json
+from lerobot_eam.experiments.store import link_dataset, machine_info, machine_kind, read_json
 from lerobot_eam.lerobot_cli import log_package_to
 from lerobot_eam.viz import dataset_preview
 
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     fmt = lambda v, digits=0: "n/a" if v is None else f"{v:.{digits}f}"  # noqa: E731
     lines = [
         "# lerobot-eam main job", "",
-        f"Machine: {m['node']} ({m['machine']}, {m['cores']} cores, CPU only). "
+        f"Machine: {machine_kind(m)}, CPU only. "
         f"Command: `bash scripts/main.sh` (`{command}`).", "",
         f"- dataset `{link.relative_to(out)}`: {ds['episodes']} episodes of {args.object}s (rotation {args.rotation}), "
         f"{ds['failed_attempts']} failed expert attempts dropped, generated in {fmt(ds['generation_s'])} s",

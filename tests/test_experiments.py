@@ -211,7 +211,7 @@ def test_a_run_reports_table_plots_and_a_results_section(tiny_run):
     assert "| 97 |" in row  # the thesis number beside ours
     assert (exp / "reached.png").read_bytes()[:4] == b"\x89PNG"
     section = (exp / "results_section.md").read_text()
-    assert "python -m lerobot_eam.experiments run" in section and "2 cores" in section
+    assert "python -m lerobot_eam.experiments run" in section and "2-core " in section
     assert "![reached](" in section and "Wall time:" in section
 
 
@@ -327,7 +327,7 @@ def test_publish_refuses_an_experiment_without_finished_runs(tmp_path, capsys):
 def _synthetic_run(replicate: int, reached: float, lifted: float, train_s: float) -> dict:
     return {
         "run_id": f"rect2__unet__r{replicate}", "replicate": replicate, "wall_s": 10.0,
-        "machine": {"node": "testnode", "cores": 2, "machine": "x86_64"},
+        "machine": {"cpu": "Test CPU @ 1 GHz", "cores": 2, "machine": "x86_64"},
         "dataset": {"name": "rect2"}, "model": {"name": "unet", "train_s": train_s},
         "tests": {"vertical": {"n": 50, "is_reached_pct": reached, "is_success_pct": lifted, "eval_s": 5.0}},
         "analysis": {},
@@ -351,7 +351,8 @@ def test_aggregation_gives_mean_sample_std_and_range_over_replicates_beside_the_
     assert "94.0 ± 4.0 [90.0, 98.0]" in line and "| 97 |" in line and "84.0 ± 4.0 [80.0, 88.0]" in line and "3/3 x 50" in line
     assert (exp / "reached.png").stat().st_size > 0 and (exp / "success.png").stat().st_size > 0
     section = out["section"].read_text()
-    assert "testnode (x86_64, 2 cores, CPU only)" in section and "94.0 ± 4.0" in section
+    # the machine named by its kind (cores, CPU), never by a host name
+    assert "Machine: 2-core Test CPU @ 1 GHz, CPU only." in section and "94.0 ± 4.0" in section
 
 
 def test_missing_replicates_show_as_missing_not_as_zero(tmp_path):

@@ -15,7 +15,7 @@ from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.curves import curve_summary, plot_loss_curves, render_loss_table
 from lerobot_eam.experiments.errors import pooled_errors, render_pooled
 from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_height_errors, plot_rates, plot_yaw_errors
-from lerobot_eam.experiments.store import read_json
+from lerobot_eam.experiments.store import machine_kind, read_json
 from lerobot_eam.experiments.tables import aggregate, aggregate_equivariance, load_runs, render_table
 from lerobot_eam.lerobot_cli import REPO_ROOT
 
@@ -151,8 +151,7 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
         return write_report(cfg, exp_dir)["section"]
     manifest = read_json(exp_dir / "manifest.json") or {"invocations": []}
     inv = manifest["invocations"]
-    machines = {(i["machine"]["node"], i["machine"]["cores"], i["machine"]["machine"]) for i in inv}
-    machines |= {(r["machine"]["node"], r["machine"]["cores"], r["machine"]["machine"]) for r in runs}
+    machines = {machine_kind(i["machine"]) for i in inv} | {machine_kind(r["machine"]) for r in runs}
     compute = sum(run_compute_s(r) for r in runs)
     compute_note = (f"the {len(runs)} run(s) cost {compute:.0f} s of single-thread compute summed (training + "
                     "evaluation, counted once where a cache entry was reused)")
@@ -171,7 +170,7 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
         lines.append(f"Re-aggregated with `python -m lerobot_eam.experiments report {cfg.name}`; {compute_note}.")
     lines.append("")
     if machines:
-        lines.append("Machine: " + "; ".join(f"{n} ({m}, {c} cores, CPU only)" for n, c, m in sorted(machines, key=str)) + ".")
+        lines.append("Machine: " + "; ".join(f"{m}, CPU only" for m in sorted(machines)) + ".")
         lines.append("")
     lines.append(body)
     for p in plots or []:

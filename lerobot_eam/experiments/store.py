@@ -44,10 +44,26 @@ def locked(lock_dir: Path, name: str):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else the architecture: a machine named by its kind."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_kind(machine: dict) -> str:
+    """``machine_info()`` as a phrase: cores, CPU (records from before the CPU was kept: architecture)."""
+    return f"{machine.get('cores', '?')}-core {machine.get('cpu') or machine.get('machine', 'CPU')}"
+
+
 def machine_info() -> dict:
-    """Where a measurement was taken: host name, architecture, cores, Python, platform."""
+    """Where a measurement was taken, by kind: CPU model, architecture, cores, Python, platform."""
     return {
-        "node": platform.node(),
+        "cpu": cpu_model(),
         "machine": platform.machine(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
@@ -70,7 +86,7 @@ def invocation_key(inv: dict) -> tuple:
     Not the command, whose ``--out`` a published copy names relatively, nor the wall time, which a
     running invocation updates after every run (each update is the same invocation, later).
     """
-    return inv.get("started_at"), (inv.get("machine") or {}).get("node"), inv.get("jobs")
+    return inv.get("started_at"), machine_kind(inv.get("machine") or {}), inv.get("jobs")
 
 
 def merge_invocations(*lists: list[dict]) -> list[dict]:

@@ -74,12 +74,12 @@ def _refine(m: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor, axis: int) 
     bi = torch.arange(b, device=m.device)
     mm = m.double()
     if axis == 1:
-        vm, v0, vp = mm[bi, lo, cols], mm[bi, rows, cols], mm[bi, hi, cols]
+        v_lo, v0, v_hi = mm[bi, lo, cols], mm[bi, rows, cols], mm[bi, hi, cols]
     else:
-        vm, v0, vp = mm[bi, rows, lo], mm[bi, rows, cols], mm[bi, rows, hi]
-    curv = vm - 2 * v0 + vp
-    ok = (idx > 0) & (idx < size - 1) & (curv < 0) & torch.isfinite(vm) & torch.isfinite(vp)
-    offset = torch.where(ok, 0.5 * (vm - vp) / torch.where(ok, curv, torch.ones_like(curv)), torch.zeros_like(curv))
+        v_lo, v0, v_hi = mm[bi, rows, lo], mm[bi, rows, cols], mm[bi, rows, hi]
+    curv = v_lo - 2 * v0 + v_hi
+    ok = (idx > 0) & (idx < size - 1) & (curv < 0) & torch.isfinite(v_lo) & torch.isfinite(v_hi)
+    offset = torch.where(ok, 0.5 * (v_lo - v_hi) / torch.where(ok, curv, torch.ones_like(curv)), torch.zeros_like(curv))
     return idx.double() + offset.clamp(-0.5, 0.5)
 
 
