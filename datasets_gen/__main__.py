@@ -30,6 +30,9 @@ ENV_FLAGS = {
     "distractors": cli("other shapes in the scene, 0-8"),
     "image_size": cli("side of the top image, px"),
     "fps": cli("control rate, Hz"),
+    "live_camera": cli("record the live top image of every frame (observation.images.top, what ACT and other image "
+                       "policies read); --no-live-camera records only the reset-time top_home view, all EAM reads, "
+                       "and skips a render per step"),
     "wrist_camera": cli("also record an eye-in-hand image"),
     "depth_camera": cli("also record the top camera's depth as heights above the table top, metres"),
 }

@@ -2,7 +2,7 @@
 
 A preset of the experiment runner (:mod:`lerobot_eam.experiments`): one dataset of
 ``--num-locations`` demonstrations (``--object``, ``--rotation``: randomly rotated by default, no
-distractors, whole workspace),
+distractors, whole workspace; only the reset-time ``top_home`` view is recorded, all EAM reads),
 one EAM policy per backbone trained with ``lerobot-train`` (``--steps`` of batch 16, seed 1000,
 the recipe of ``configs/train_eam_*.json``), each evaluated with ``lerobot-eval`` on
 ``--eval-episodes`` episodes (seeds 1000, 1001, ...: positions and yaws not in the dataset); the
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--object", default="rect", choices=["cube", "rect"])
     ap.add_argument("--rotation", default="random", choices=list(ROTATIONS), help="object yaw at reset, training and evaluation")
     ap.add_argument("--backbones", nargs="+", default=["unet", "C8"])
-    ap.add_argument("--steps", type=int, default=300, help="training steps per backbone (batch 16)")
+    ap.add_argument("--steps", type=int, default=200, help="training steps per backbone (batch 16)")
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     args = ap.parse_args(argv)
@@ -51,8 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = ExperimentConfig(
         name="main", title="lerobot-eam main job", thesis_section="", description=__doc__.split("\n\n")[1],
         datasets=[DatasetSpec(name=name, num_locations=args.num_locations, seed=args.seed,
-                              env=PandaGraspConfig(object=args.object, rotation=args.rotation))],
-        models=[ModelSpec(name=bb, label=f"EAM {bb}", policy="eam", args={"backbone": bb}, steps=args.steps, num_workers=2)
+                              env=PandaGraspConfig(object=args.object, rotation=args.rotation, live_camera=False))],
+        models=[ModelSpec(name=bb, label=f"EAM {bb}", policy="eam", args={"backbone": bb}, steps=args.steps, num_workers=0)
                 for bb in args.backbones],
         tests=[TestSpec(name="eval")], replicates=1, eval_episodes=args.eval_episodes,
     )

@@ -97,6 +97,24 @@ def test_same_seed_reproduces_identical_actions_and_images(reference, tmp_path):
         np.testing.assert_array_equal(img_a, img_b)
 
 
+
+def test_an_eam_dataset_without_the_live_camera_holds_the_same_demonstrations(reference, tmp_path):
+    """--no-live-camera records only the reset-time top_home view EAM reads: same actions and the
+    same home images as with the live camera, and no observation.images.top feature."""
+    import dataclasses
+
+    root = tmp_path / "home_only"
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=1, grasps_per_location=2, seed=5,
+                           env=dataclasses.replace(ENV, live_camera=False))
+    generate(cfg, progress=False)
+    ds, ref = _load(root), _load(reference)
+    assert "observation.images.top" not in ds.meta.features and "observation.images.top_home" in ds.meta.features
+    hf, hf_ref = ds.hf_dataset.with_format("numpy"), ref.hf_dataset.with_format("numpy")
+    n = len(hf)
+    np.testing.assert_array_equal(np.asarray(hf["action"]), np.asarray(hf_ref["action"])[:n])
+    for i in (0, n - 1):
+        np.testing.assert_array_equal(ds[i]["observation.images.top_home"].numpy(), ref[i]["observation.images.top_home"].numpy())
+
 def _cli(root, n, extra=()):
     return [
         sys.executable, "-m", "datasets_gen", "--repo-id", REPO, "--root", str(root), "--num-locations", str(n),
