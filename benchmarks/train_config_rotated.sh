@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue D's check of the shipped training configs: generate a dataset of randomly rotated
+# A check of the shipped training configs: generate a dataset of randomly rotated
 # rectangles, train with `lerobot-train --config_path=configs/train_eam_<bb>.json` (only the
 # dataset and output paths overridden) and score it with `lerobot-eval --env.rotation=random`.
 # Prints one line per config: backbone, pc_success (lifted and held), median |yaw error| deg of
@@ -8,7 +8,7 @@
 #
 #   bash benchmarks/train_config_rotated.sh OUT [BACKBONE ...]      # default: c8
 #   env: LOCATIONS (20), EPISODES (100), SEED (0: dataset seed), EVAL_SEED (1000), and extra
-#   arguments appended to the three commands: GEN_ARGS, TRAIN_ARGS, EVAL_ARGS. Issue H's check
+#   arguments appended to the three commands: GEN_ARGS, TRAIN_ARGS, EVAL_ARGS. The height check
 #   (random object heights, depth in and height out):
 #   GEN_ARGS="--object-height random --depth-camera" TRAIN_ARGS="--policy.use_depth=true" \
 #   EVAL_ARGS="--env.object_height=random --env.depth_camera=true" bash benchmarks/train_config_rotated.sh OUT c8
