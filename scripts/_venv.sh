@@ -16,7 +16,9 @@ if [ ! -x "$VENV/bin/python" ]; then
   echo "[setup] creating $VENV with $PY"
   "$PY" -m venv "$VENV"
 fi
-STAMP="$VENV/.installed-$(sha1sum "$ROOT/pyproject.toml" | cut -c1-12)"
+# The stamp hashes what the install depends on: pyproject.toml without its [tool.pytest.*] and
+# [tool.ruff*] sections, so changing test or lint settings does not reinstall.
+STAMP="$VENV/.installed-$(awk '/^\[/ { skip = ($0 ~ /^\[tool\.(pytest|ruff)/) } !skip' "$ROOT/pyproject.toml" | sha1sum | cut -c1-12)"
 if [ ! -f "$STAMP" ]; then
   echo "[setup] installing lerobot_policy_eam and its dependencies (first run: a few minutes)"
   "$VENV/bin/python" -m pip install -q --upgrade pip

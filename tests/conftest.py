@@ -1,3 +1,12 @@
+"""Shared test fixtures and settings.
+
+Tests marked ``@pytest.mark.slow`` (registered in pyproject.toml) start a CLI or a training,
+generate a dataset or roll out many env episodes; ``bash scripts/test.sh --quick`` (``pytest -m
+"not slow"``) leaves them out for fast iteration, ``bash scripts/test.sh`` and CI run them all.
+Expensive inputs (datasets, checkpoints, experiment runs) are module- or session-scoped
+fixtures built once and shared by the tests that read them.
+"""
+
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
