@@ -21,8 +21,6 @@ policy's default C8 (``EAMConfig.antialias`` resolves to on for C8).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 import types
 
@@ -34,6 +32,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 import lerobot_eam  # noqa: F401
 from lerobot_eam.backbones import GroupConv, count_parameters
 from lerobot_eam.envs.features import HOME_IMAGE_KEY, TCP_DIM
+from lerobot_eam.experiments.store import machine_info, machine_kind
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
 from lerobot_eam.workspace import IMAGE_SIZE_PX
@@ -42,11 +41,12 @@ IMG = HOME_IMAGE_KEY
 N = IMAGE_SIZE_PX
 
 
-def make_policy(backbone: str, antialias: bool = False) -> EAMPolicy:
+def make_policy(backbone: str, antialias: bool = False, **recipe) -> EAMPolicy:
     cfg = EAMConfig(
         device="cpu",
         backbone=backbone,
         antialias=antialias,
+        **recipe,
         input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, N, N)),
                         OBS_STATE: PolicyFeature(FeatureType.STATE, (TCP_DIM,))},
         output_features={ACTION: PolicyFeature(FeatureType.ACTION, (TCP_DIM,))},
@@ -62,7 +62,7 @@ def _duplicate_index_expansion(self: GroupConv) -> torch.Tensor:
 
 
 def use_old_expansion(policy: EAMPolicy) -> EAMPolicy:
-    """Give every steerable GroupConv of ``policy`` the pre-issue-11 (non-reproducible) weight expansion."""
+    """Give every steerable GroupConv of ``policy`` the earlier (non-reproducible) weight expansion."""
     for m in policy.backbone.modules():
         if isinstance(m, GroupConv) and m.basis == "steerable":
             m.expanded_weight = types.MethodType(_duplicate_index_expansion, m)
@@ -98,8 +98,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--latency-calls", type=int, default=20, help="select_action calls per round and config")
-    ap.add_argument("--old-c8-expansion", action="store_true", help="also time C8 with the pre-issue-11 expansion")
+    ap.add_argument("--old-c8-expansion", action="store_true", help="also time C8 with the earlier expansion")
     ap.add_argument("--antialias-rows", action="store_true", help="also time unet and exported C8 with antialias=True")
+    ap.add_argument("--latency-only", action="store_true", help="time select_action only (no training steps)")
+    ap.add_argument("--recipe-rows", action="store_true",
+                    help="also time the exported anti-aliased C8 with the sigmoid recipe's decoding (gradient target, "
+                         "peak_l1_mse, integer argmax) beside the default (softmax_ce, sub-pixel)")
     args = ap.parse_args()
     torch.manual_seed(0)
     # (row name, policy key, eval through export(), report the training step on this row)
@@ -118,6 +122,12 @@ def main() -> None:
         configs += [("unet, antialias", "unet aa", True, True), ("C8, antialias", "C8 aa", False, True),
                     ("C8 exported, antialias", "C8 aa", True, False)]
         policies["unet aa"], policies["C8 aa"] = make_policy("unet", antialias=True), make_policy("C8", antialias=True)
+    if args.recipe_rows:
+        configs += [("C8 exported, antialias, default decoding", "C8 aa", True, False),
+                    ("C8 exported, antialias, sigmoid argmax decoding", "C8 aa sigmoid", True, False)]
+        policies.setdefault("C8 aa", make_policy("C8", antialias=True))
+        policies["C8 aa sigmoid"] = make_policy("C8", antialias=True, loss="peak_l1_mse", map_type="gradient",
+                                                subpixel=False)
     opts = {bb: torch.optim.Adam(p.parameters(), 1e-3) for bb, p in policies.items()}
     g = torch.Generator().manual_seed(0)
     batch = {IMG: torch.rand(16, 3, N, N, generator=g), ACTION: torch.tensor([[0.5, 0.0, 0.12, 0.0, 0.0]] * 16)}
@@ -130,15 +140,16 @@ def main() -> None:
         select_latency(p, obs)
     for _ in range(args.rounds):
         for bb, p in policies.items():
-            train_t[bb].append(train_step(p, opts[bb], batch))
+            if not args.latency_only:
+                train_t[bb].append(train_step(p, opts[bb], batch))
         for name, bb, exported, _ in configs:
             p = policies[bb]
             prepare_eval(p, exported)
             select_latency(p, obs)  # builds the export outside the timing
             lat_t[name].extend(select_latency(p, obs) for _ in range(args.latency_calls))
-    med_train = {bb: float(np.median(v)) for bb, v in train_t.items()}
+    med_train = {bb: float(np.median(v)) if v else float("nan") for bb, v in train_t.items()}
     med_lat = {k: float(np.median(v)) for k, v in lat_t.items()}
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+    print(f"machine: {machine_kind(machine_info())}, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads; {args.rounds} rounds")
     print("| backbone | channels (level 1) | trainable params | params exported | train step b16 (s) | ratio | select_action b1 (ms) | ratio |")
     print("|---|---|---|---|---|---|---|---|")
@@ -157,6 +168,9 @@ def main() -> None:
         print(f"exported anti-aliased C8 / unet (default, max pool) select_action latency: "
               f"{med_lat['C8 exported, antialias'] / med_lat['unet']:.2f}; "
               f"anti-aliased C8 / C8 train step: {med_train['C8 aa'] / med_train['C8']:.2f}")
+    if args.recipe_rows:
+        print(f"exported anti-aliased C8 select_action latency, default / sigmoid argmax decoding: "
+              f"{med_lat['C8 exported, antialias, default decoding'] / med_lat['C8 exported, antialias, sigmoid argmax decoding']:.2f}")
     if args.old_c8_expansion:
         # Both are timed back to back in every round: the per-round ratio cancels the slow phases.
         paired = np.median(np.array(train_t["C8"]) / np.array(train_t["C8 old"]))
