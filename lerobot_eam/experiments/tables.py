@@ -213,7 +213,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         ch6_ref = {k: any(r[f"thesis_{k}"] is not None for r in rows) for k in ch6}
         for k in ch6:
             header += [METRIC_LABELS[k]] + (["thesis %"] if ch6_ref[k] else [])
-        # Heights are logged for every evaluation since issue H; shown where the height varies.
+        # Every evaluation logs heights; the columns are shown where the height varies.
         show_height = any(r.get("height_err_mm", {}).get("n") for r in rows) and any(
             cfg.test_env(r["dataset"], r["test"]).varies_object_size for r in rows)
         header += [METRIC_LABELS["is_aimed"], METRIC_LABELS["is_success"]]

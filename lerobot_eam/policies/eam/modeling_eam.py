@@ -24,7 +24,7 @@ logger = logging.getLogger(__name__)
 
 # A training whose mean decode error over its last NO_PEAK_WINDOW_BATCHES batches is above this
 # learnt no usable peak: well above what trainings that lift end at, and beyond the rectangle's
-# grasp region across its short side (RESULTS.md, "Accuracy on sample sizes").
+# grasp region across its short side.
 NO_PEAK_DECODE_ERROR_MM = 20.0
 NO_PEAK_WINDOW_BATCHES = 50
 # The network reads depth in decimetres: the 2-10 cm objects are 0.2-1, the range of the RGB channels.
