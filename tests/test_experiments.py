@@ -146,20 +146,43 @@ def test_cli_reports_a_bad_config_with_exit_status_2(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------------------------
-# a real tiny experiment, run twice
+# a real tiny experiment, as a user runs it: the first replicate, then all of it, then again
 # ---------------------------------------------------------------------------------------------
+STALE_KEYS = ("yaw_error_deg", "cmd_yaw_error_deg")  # absent from evaluation logs made before the yaw errors
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
+    """One experiment story shared by the tests below (each training and evaluation is a CLI run):
+    the first replicate alone, published as incomplete; its evaluation log then made stale (from
+    before the yaw errors) and its run JSON removed; then the whole experiment on 2 jobs."""
     base = tmp_path_factory.mktemp("exp")
     cfg_path = base / "tiny.json"
     cfg_path.write_text(json.dumps(tiny_config()))
     out = base / "results"
+    runs = out / "tiny" / "runs"
+    partial_rc = main(["run", str(cfg_path), "--replicates", "1", "--datasets", "rect2", "--out", str(out), "--no-progress"])
+    partial_runs = sorted(p.name for p in runs.glob("*.json"))
+    partial_md = base / "partial" / "RESULTS.md"
+    partial_md.parent.mkdir()
+    partial_publish_rc = main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(partial_md),
+                               "--docs", str(base / "partial" / "docs")])
+
+    r0 = runs / "rect2__unet__r0.json"
+    log = Path(json.loads(r0.read_text())["tests"]["vertical"]["eval_dir"]) / "episodes.jsonl"
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    log.write_text("".join(json.dumps({k: v for k, v in r.items() if k not in STALE_KEYS}) + "\n" for r in records))
+    r0.unlink()  # the run must be re-made; its checkpoint is reused, its stale evaluation is not
+
     rc = main(["run", str(cfg_path), "--jobs", "2", "--out", str(out), "--no-progress"])
-    return cfg_path, out, rc
+    partial = {"rc": partial_rc, "runs": partial_runs, "publish_rc": partial_publish_rc, "results_md": partial_md.read_text(),
+               "stale_log": log, "stale_records": len(records)}
+    return cfg_path, out, rc, partial
 
 
+@pytest.mark.slow
 def test_a_run_writes_one_json_per_replicate_with_metrics_wall_times_and_paths(tiny_run):
-    _, out, rc = tiny_run
+    _, out, rc, _ = tiny_run
     assert rc == 0
     runs = {p.stem: json.loads(p.read_text()) for p in (out / "tiny" / "runs").glob("*.json")}
     assert set(runs) == {"rect2__unet__r0", "rect2__unet__r1"}
@@ -175,8 +198,9 @@ def test_a_run_writes_one_json_per_replicate_with_metrics_wall_times_and_paths(t
         assert r["threads"] == "1"  # 2 jobs on 2 cores: one thread each (and OMP_NUM_THREADS=1 caps it anyway)
 
 
+@pytest.mark.slow
 def test_replicates_have_their_own_dataset_training_and_eval_seeds(tiny_run):
-    _, out, _ = tiny_run
+    _, out, _, _ = tiny_run
     r0, r1 = (json.loads((out / "tiny" / "runs" / f"rect2__unet__r{k}.json").read_text()) for k in (0, 1))
     assert r0["dataset"]["seed"] != r1["dataset"]["seed"] and r0["dataset"]["root"] != r1["dataset"]["root"]
     assert r0["model"]["seed"] != r1["model"]["seed"]
@@ -185,8 +209,9 @@ def test_replicates_have_their_own_dataset_training_and_eval_seeds(tiny_run):
     assert r0["tests"]["vertical"]["env"] == {**RECT, "rotation": "none", "live_camera": False}
 
 
+@pytest.mark.slow
 def test_a_rerun_skips_every_finished_run(tiny_run, capsys):
-    cfg_path, out, _ = tiny_run
+    cfg_path, out, _, _ = tiny_run
     runs = sorted((out / "tiny" / "runs").glob("*.json"))
     mtimes = [p.stat().st_mtime_ns for p in runs]
     evals = sorted(out.glob("_shared*/eval/*/eval_info.json"))
@@ -199,12 +224,14 @@ def test_a_rerun_skips_every_finished_run(tiny_run, capsys):
     assert [p.stat().st_mtime_ns for p in runs] == mtimes
     assert [p.stat().st_mtime_ns for p in evals] == eval_mtimes
     manifest = json.loads((out / "tiny" / "manifest.json").read_text())
-    assert [len(i["ran"]) for i in manifest["invocations"]] == [2, 0]  # one entry per invocation, kept up to date
+    # One entry per invocation, kept up to date: the first replicate, the rest with it re-made, this rerun.
+    assert [len(i["ran"]) for i in manifest["invocations"]] == [1, 2, 0]
     assert manifest["invocations"][0]["wall_s"] > 0
 
 
+@pytest.mark.slow
 def test_a_run_reports_table_plots_and_a_results_section(tiny_run):
-    _, out, _ = tiny_run
+    _, out, _, _ = tiny_run
     exp = out / "tiny"
     table = (exp / "table.md").read_text()
     row = next(line for line in table.splitlines() if line.startswith("| rect2 | unet | vertical |"))
@@ -215,31 +242,33 @@ def test_a_run_reports_table_plots_and_a_results_section(tiny_run):
     assert "![reached](" in section and "Wall time:" in section
 
 
+@pytest.mark.slow
 def test_report_reaggregates_without_running_anything(tiny_run, capsys):
-    cfg_path, out, _ = tiny_run
+    cfg_path, out, _, _ = tiny_run
     before = sorted(p.stat().st_mtime_ns for p in (out / "tiny" / "runs").glob("*.json"))
     assert main(["report", str(cfg_path), "--out", str(out)]) == 0
     assert "2 run JSON(s)" in capsys.readouterr().out
     assert sorted(p.stat().st_mtime_ns for p in (out / "tiny" / "runs").glob("*.json")) == before
 
 
-def test_an_evaluation_logged_before_a_metric_existed_is_redone(tiny_run, capsys):
-    cfg_path, out, _ = tiny_run
-    run = out / "tiny" / "runs" / "rect2__unet__r0.json"
-    log = Path(json.loads(run.read_text())["tests"]["vertical"]["eval_dir"]) / "episodes.jsonl"
-    records = [json.loads(line) for line in log.read_text().splitlines()]
-    # A log from before the yaw errors: its is_reached / is_aimed predate the yaw condition too.
-    stale = ("yaw_error_deg", "cmd_yaw_error_deg")
-    log.write_text("".join(json.dumps({k: v for k, v in r.items() if k not in stale}) + "\n" for r in records))
-    run.unlink()  # the run must be re-made; its checkpoint is reused, its stale evaluation is not
-    assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
-    assert all(set(stale) <= set(json.loads(line)) for line in log.read_text().splitlines())
-    evaluation = json.loads(run.read_text())["tests"]["vertical"]
+@pytest.mark.slow
+def test_an_evaluation_logged_before_a_metric_existed_is_redone(tiny_run):
+    _, out, _, partial = tiny_run
+    # The fixture stripped the yaw errors from the first replicate's log (its is_reached / is_aimed
+    # predate the yaw condition too) and removed its run JSON before the whole experiment ran.
+    assert partial["stale_records"] >= 1
+    records = [json.loads(line) for line in partial["stale_log"].read_text().splitlines()]
+    assert all(set(STALE_KEYS) <= set(r) for r in records)
+    run = json.loads((out / "tiny" / "runs" / "rect2__unet__r0.json").read_text())
+    assert run["model"]["reused"] is True  # the checkpoint is kept ...
+    evaluation = run["tests"]["vertical"]
+    assert evaluation["reused"] is False  # ... the stale evaluation is redone
     assert evaluation["is_aimed_pct"] is not None and evaluation["median_yaw_error_deg"] is not None
 
 
+@pytest.mark.slow
 def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, tmp_path, capsys):
-    cfg_path, out, _ = tiny_run
+    cfg_path, out, _, _ = tiny_run
     md, docs = tmp_path / "RESULTS.md", tmp_path / "docs" / "results"
     md.write_text("# Results\n\nkept text\n")
     args = ["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(docs)]
@@ -252,8 +281,9 @@ def test_publish_puts_the_section_and_its_plots_into_results_md_once(tiny_run, t
     assert "Incomplete" not in text  # both planned runs finished
 
 
+@pytest.mark.slow
 def test_published_records_let_a_fresh_clone_skip_the_published_runs_and_report_them_alike(tiny_run, tmp_path):
-    cfg_path, out, _ = tiny_run
+    cfg_path, out, _, _ = tiny_run
     md, docs = tmp_path / "RESULTS.md", tmp_path / "docs" / "results"
     assert main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(docs)]) == 0
     published = docs / "tiny" / "records"
@@ -297,20 +327,21 @@ def test_publishing_while_an_invocation_runs_counts_that_invocation_once(tmp_pat
     assert len(merge_invocations([live], [{**live, "machine": {"node": "other"}}])) == 2
 
 
-def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(tmp_path, capsys):
+@pytest.mark.slow
+def test_a_partial_run_does_the_first_replicates_and_is_published_as_incomplete(tiny_run, tmp_path, capsys):
     cfg_path = tmp_path / "tiny.json"
     cfg_path.write_text(json.dumps(tiny_config()))
-    out, md = tmp_path / "results", tmp_path / "RESULTS.md"
+    out = tmp_path / "results"
     assert main(["run", str(cfg_path), "--replicates", "3", "--out", str(out)]) == 2
     assert "--replicates must be in [1, 2]" in capsys.readouterr().err
     assert main(["run", str(cfg_path), "--datasets", "rect9", "--out", str(out)]) == 2
     assert "has datasets rect2" in capsys.readouterr().err
     assert main(["run", str(cfg_path), "--models", "C9", "--out", str(out)]) == 2
     assert "has models unet" in capsys.readouterr().err
-    assert main(["run", str(cfg_path), "--replicates", "1", "--datasets", "rect2", "--out", str(out), "--no-progress"]) == 0
-    assert [p.name for p in (out / "tiny" / "runs").glob("*.json")] == ["rect2__unet__r0.json"]
-    assert main(["publish", str(cfg_path), "--out", str(out), "--results-md", str(md), "--docs", str(tmp_path / "d")]) == 0
-    assert "Incomplete: 1 of 2 runs finished" in md.read_text()
+    # `run --replicates 1 --datasets rect2`, then `publish`, in the fixture (before the whole experiment).
+    partial = tiny_run[3]
+    assert partial["rc"] == 0 and partial["runs"] == ["rect2__unet__r0.json"]
+    assert partial["publish_rc"] == 0 and "Incomplete: 1 of 2 runs finished" in partial["results_md"]
 
 
 def test_publish_refuses_an_experiment_without_finished_runs(tmp_path, capsys):
