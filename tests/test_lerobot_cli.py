@@ -1,7 +1,9 @@
-"""The LeRobot user path: lerobot-train --policy.type=eam and lerobot-eval --env.type=eam_panda."""
+"""The LeRobot user path: lerobot-train --policy.type=eam (and --resume=true), lerobot-eval --env.type=eam_panda."""
 
 import json
 import os
+import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -9,12 +11,15 @@ from pathlib import Path
 import draccus
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from datasets_gen.generate import GenerationConfig, generate
 from lerobot_eam.envs.configuration import PandaGraspConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+REPO = "test/eam_cli"
+TRAIN_STEPS, SAVE_FREQ = 30, 10
 
 
 def _run(cmd, timeout=600):
@@ -24,26 +29,36 @@ def _run(cmd, timeout=600):
     return proc
 
 
+def _logged_steps(proc: subprocess.CompletedProcess) -> list[str]:
+    """The steps lerobot-train logged (every --log_freq steps)."""
+    return re.findall(r"\bstep:(\w+) smpl:", proc.stdout + proc.stderr)
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
+    """One lerobot-train run (unet: its CPU training is deterministic, which the resume test needs;
+    C8's multi-threaded backward is not) with checkpoints at steps 10, 20 and 30."""
     base = tmp_path_factory.mktemp("cli")
     root = base / "hub" / "test" / "eam_cli"
-    generate(GenerationConfig(repo_id="test/eam_cli", root=str(root), num_locations=4, env=PandaGraspConfig(object="rect")), progress=False)
+    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, env=PandaGraspConfig(object="rect")), progress=False)
     out = base / "train"
-    _run([
-        str(BIN / "lerobot-train"), "--policy.type=eam", "--policy.backbone=C8", "--dataset.repo_id=test/eam_cli",
-        f"--dataset.root={root}", "--policy.push_to_hub=false", "--policy.device=cpu", "--steps=6", "--batch_size=8",
-        "--num_workers=0", "--save_freq=6", "--log_freq=3", f"--output_dir={out}", "--wandb.enable=false",
+    proc = _run([
+        str(BIN / "lerobot-train"), "--policy.type=eam", "--policy.backbone=unet", f"--dataset.repo_id={REPO}",
+        f"--dataset.root={root}", "--policy.push_to_hub=false", "--policy.device=cpu", f"--steps={TRAIN_STEPS}",
+        "--batch_size=2", "--num_workers=0", f"--save_freq={SAVE_FREQ}", f"--log_freq={SAVE_FREQ}", "--seed=7",
+        f"--output_dir={out}", "--wandb.enable=false",
     ])
-    return base, out / "checkpoints" / "last" / "pretrained_model"
+    return base, out, proc
 
 
+@pytest.mark.slow
 def test_lerobot_train_writes_a_loadable_eam_checkpoint(trained):
-    _, ckpt = trained
+    _, train_out, _ = trained
+    ckpt = train_out / "checkpoints" / "last" / "pretrained_model"
     for name in ("config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json", "policy_postprocessor.json"):
         assert (ckpt / name).exists(), name
     cfg = json.loads((ckpt / "config.json").read_text())
-    assert cfg["type"] == "eam" and cfg["backbone"] == "C8"
+    assert cfg["type"] == "eam" and cfg["backbone"] == "unet"
 
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
@@ -59,8 +74,10 @@ def test_lerobot_train_writes_a_loadable_eam_checkpoint(trained):
         torch.testing.assert_close(a.select_action(obs), b.select_action(obs), rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_lerobot_eval_runs_the_env_and_logs_reach_and_overlays(trained):
-    base, ckpt = trained
+    base, train_out, _ = trained
+    ckpt = train_out / "checkpoints" / "last" / "pretrained_model"
     out = base / "eval"
     _run([
         str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=eam_panda", "--env.object=rect",
@@ -81,6 +98,36 @@ def test_lerobot_eval_runs_the_env_and_logs_reach_and_overlays(trained):
     (redrawn,) = compose_overlays(out, seeded, env.workspace, count=1, object_half_size_m=env.object_half_size_m)
     assert redrawn.read_bytes()[:4] == b"\x89PNG"
     assert list((out / "videos").rglob("*.mp4")), "LeRobot's own videos are missing"
+
+
+@pytest.mark.slow
+def test_a_resumed_training_ends_with_the_weights_of_an_uninterrupted_one(trained, tmp_path):
+    _, whole, uninterrupted = trained
+    parts = tmp_path / "parts"
+    # What a kill between the checkpoints of steps 20 and 30 leaves of this run in its own dir: the
+    # checkpoints up to step 20, `last` pointing at it, the saved config naming that dir.
+    shutil.copytree(whole, parts, symlinks=True)
+    shutil.rmtree(parts / "checkpoints" / f"{TRAIN_STEPS:06d}")
+    (parts / "checkpoints" / "last").unlink()
+    (parts / "checkpoints" / "last").symlink_to(f"{TRAIN_STEPS - SAVE_FREQ:06d}")
+    stopped = parts / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    config = json.loads(stopped.read_text())
+    assert config["steps"] == TRAIN_STEPS and Path(config["output_dir"]) == whole
+    stopped.write_text(json.dumps({**config, "output_dir": str(parts)}, indent=4))
+    # Resumed by LeRobot's own mechanism (the saved config, processors and training state) ...
+    resumed = _run([str(BIN / "lerobot-train"), "--resume=true", f"--config_path={stopped}"])
+    assert "Resuming data order" in resumed.stdout + resumed.stderr
+    # ... it trained steps 21 to 30 only (one log line every 10 steps), the uninterrupted run all 30.
+    assert _logged_steps(resumed) == ["30"] and _logged_steps(uninterrupted) == ["10", "20", "30"]
+
+    final = {}
+    for run in (whole, parts):
+        ckpt = run / "checkpoints" / f"{TRAIN_STEPS:06d}"
+        assert json.loads((ckpt / "training_state" / "training_step.json").read_text())["step"] == TRAIN_STEPS
+        final[run.name] = load_file(ckpt / "pretrained_model" / "model.safetensors")
+    assert final["train"].keys() == final["parts"].keys()
+    for name, tensor in final["train"].items():
+        assert tensor.equal(final["parts"][name]), f"{name} differs after resume"
 
 
 @pytest.mark.parametrize("backbone", ["unet", "c8", "d4"])
