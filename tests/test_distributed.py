@@ -22,10 +22,13 @@ from lerobot_eam.envs.configuration import PandaGraspConfig
 REPO_ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
-pytestmark = pytest.mark.skipif(
-    not (dist.is_available() and dist.is_gloo_available()),
-    reason="this torch build has no torch.distributed gloo backend (needed for data-parallel training on CPU)",
-)
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not (dist.is_available() and dist.is_gloo_available()),
+        reason="this torch build has no torch.distributed gloo backend (needed for data-parallel training on CPU)",
+    ),
+]
 
 
 @pytest.fixture(scope="module")

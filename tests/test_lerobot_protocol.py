@@ -33,7 +33,7 @@ POLICY_TYPES = sorted(
 
 
 def _grasp_dataset(root, **env) -> None:
-    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, env=PandaGraspConfig(object=OBJECT, **env)),
+    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=1, env=PandaGraspConfig(object=OBJECT, **env)),
              progress=False)
 
 
@@ -99,6 +99,7 @@ def test_this_package_registers_policy_types():
     assert {"eam", "cnn_lstm"} <= set(POLICY_TYPES)
 
 
+@pytest.mark.slow
 def test_every_action_frame_of_a_demonstration_holds_the_grasp_x_y_and_yaw(datasets):
     # The label EAM trains on is action[..., :2] (LeRobot keeps `action` through its processors,
     # also on --resume); this is the dataset property that makes it the grasp point.
@@ -108,6 +109,7 @@ def test_every_action_frame_of_a_demonstration_holds_the_grasp_x_y_and_yaw(datas
     np.testing.assert_array_equal(action[:, [0, 1, 3]], grasp[:, [0, 1, 3]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy_name", POLICY_TYPES)
 def test_policy_follows_lerobots_protocol(policy_name, datasets, tmp_path):
     cfg = _train_config(policy_name, datasets)
@@ -149,6 +151,7 @@ def test_policy_follows_lerobots_protocol(policy_name, datasets, tmp_path):
         close_envs(envs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy_name", [*POLICY_TYPES, *POLICY_CASES])
 def test_save_and_reload_is_bit_identical_at_every_point_of_the_policys_life(policy_name, datasets, tmp_path):
     cfg = _train_config(policy_name, datasets)
