@@ -1,8 +1,10 @@
 """The env's cameras: offscreen rendering of the top, wrist and overview cameras, the top camera's
-depth as heights above the table, robot masks, and the wrist camera's geometry (where a base-frame
-point lands in its image for a planned TCP pose).
+depth, robot masks, the perspective top camera's per-episode pose and exact model, and the wrist
+camera's geometry (where a base-frame point lands in its image for a planned TCP pose).
 
-Images are square, ``image_size`` pixels a side; pixel (row, col) has row 0 at the top.
+Images are square, ``image_size`` pixels a side; pixel (row, col) has row 0 at the top. The top
+camera is orthographic (aligned with the workspace) or perspective
+(:mod:`lerobot_eam.envs.perspective`: posed and tilted, optionally distorted and jittered).
 """
 
 from __future__ import annotations
@@ -13,7 +15,10 @@ import os
 import mujoco
 import numpy as np
 
+from lerobot_eam.camera_model import CameraModel
+from lerobot_eam.envs.features import TOP_CAMERA
 from lerobot_eam.envs.ik import tcp_rotation
+from lerobot_eam.envs.perspective import PerspectiveCamera
 from lerobot_eam.envs.scene import TABLE_TOP_Z_M, TOP_CAMERA_HEIGHT_M
 
 
@@ -36,14 +41,16 @@ class EnvCameras:
     ``model`` / ``data`` are the env's (rendered as they are at each call); ``image_size_px`` is the
     side of the top and wrist images, ``render_size_px`` that of the overview frames
     (:meth:`overview`, created at the first call). ``wrist`` says whether the model has the wrist
-    camera.
+    camera; ``top`` is the perspective top camera the model was built with (None: orthographic).
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, image_size_px: int, render_size_px: int,
-                 wrist: bool) -> None:
+                 wrist: bool, top: PerspectiveCamera | None = None) -> None:
         self.model, self.data = model, data
         self.image_size_px, self.render_size_px = image_size_px, render_size_px
         self.wrist_cam = model.camera("wrist").id if wrist else None
+        self.top, self._top_cam = top, model.camera(TOP_CAMERA).id
+        self._top_now = top
         self._tcp_site = model.site("tcp").id
         self._robot_geoms = np.array(
             [g for g in range(model.ngeom) if model.body(model.geom_bodyid[g]).name.startswith("panda0_")]
@@ -51,19 +58,47 @@ class EnvCameras:
         self._hand_mask: np.ndarray | None = None
         self._renderer = make_renderer(model, image_size_px)
         self._overview_renderer: mujoco.Renderer | None = None
+        self._distortion = top.distortion_maps(image_size_px) if top else None
+        side = top.render_geometry(image_size_px)[0] if top else image_size_px
+        self._top_renderer = make_renderer(model, side) if side != image_size_px else self._renderer
+
+    def new_episode(self, rng: np.random.Generator) -> None:
+        """Pose the perspective top camera for a new episode: one draw of its jitter from ``rng``
+        (nothing drawn, nothing moved without jitter or with the orthographic camera). Takes effect
+        at the next ``mj_forward`` / ``mj_step``."""
+        if self.top is None:
+            return
+        self._top_now = self.top.jittered(rng)
+        self.model.cam_pos[self._top_cam] = self._top_now.position_m
+        self.model.cam_quat[self._top_cam] = self._top_now.mujoco_quat()
+
+    def top_camera_model(self) -> CameraModel:
+        """The exact :class:`~lerobot_eam.camera_model.CameraModel` of the perspective top camera's
+        images as rendered now (this episode's pose, read back from the simulation)."""
+        if self.top is None:
+            raise RuntimeError("the orthographic top camera has no pinhole model: its image is the workspace grid")
+        axes = self.data.cam_xmat[self._top_cam].reshape(3, 3) * np.array([1.0, -1.0, -1.0])  # MuJoCo -> OpenCV axes
+        return CameraModel.from_pose(self.data.cam_xpos[self._top_cam], axes, self.top.fov_deg, self.image_size_px,
+                                     self.image_size_px, self.top.distortion)
 
     def image(self, camera: str) -> np.ndarray:
         """The RGB image of ``camera``, uint8 (H, W, 3), a fresh array."""
+        if camera == TOP_CAMERA and self._distortion is not None:
+            return self._render_top("rgb")
         self._renderer.update_scene(self.data, camera)
         return self._renderer.render().copy()
 
-    def height_map(self) -> np.ndarray:
-        """The top camera's depth as heights above the table top, float32 (H, W, 1), metres.
+    def top_depth(self) -> np.ndarray:
+        """The top camera's depth image, float32 (H, W, 1), metres.
 
-        The camera is orthographic and looks straight down from ``TOP_CAMERA_HEIGHT_M``, so a
-        pixel's depth is its distance along -z and the height is the camera's z minus it.
+        Orthographic camera: heights above the table top (it looks straight down from
+        ``TOP_CAMERA_HEIGHT_M``, so the height is the camera's z minus a pixel's depth).
+        Perspective camera: z-depth, the distance along the optical axis, as an RGB-D camera
+        reports it (:meth:`CameraModel.deproject_depth` turns it into base-frame points).
         """
-        depth = self._render_in_mode("top", "depth")
+        depth = self._render_in_mode(TOP_CAMERA, "depth")
+        if self.top is not None:
+            return depth.astype(np.float32)[..., None]
         return (TOP_CAMERA_HEIGHT_M - TABLE_TOP_Z_M - depth).astype(np.float32)[..., None]
 
     def overview(self) -> np.ndarray:
@@ -75,19 +110,44 @@ class EnvCameras:
 
     def close(self) -> None:
         """Free the renderers."""
-        for r in (self._renderer, self._overview_renderer):
+        for r in {id(r): r for r in (self._renderer, self._top_renderer, self._overview_renderer)}.values():
             if r is not None:
                 r.close()
         self._overview_renderer = None
 
     def _render_in_mode(self, camera: str, mode: str) -> np.ndarray:
         """One render of ``camera`` in the renderer's ``"depth"`` or ``"segmentation"`` mode."""
+        if camera == TOP_CAMERA and self._distortion is not None:
+            return self._render_top(mode)
         getattr(self._renderer, f"enable_{mode}_rendering")()
         try:
             self._renderer.update_scene(self.data, camera)
             return self._renderer.render()
         finally:
             getattr(self._renderer, f"disable_{mode}_rendering")()
+
+    def _render_top(self, mode: str) -> np.ndarray:
+        """The distorted perspective top image in ``mode`` (``"rgb"``, ``"depth"``, ``"segmentation"``):
+        the wide ideal render resampled through the distortion maps (module docstring of
+        :mod:`lerobot_eam.envs.perspective`), bilinear for colour, nearest for the rest."""
+        r = self._top_renderer
+        if mode != "rgb":
+            getattr(r, f"enable_{mode}_rendering")()
+        try:
+            r.update_scene(self.data, TOP_CAMERA)
+            ideal = r.render()
+        finally:
+            if mode != "rgb":
+                getattr(r, f"disable_{mode}_rendering")()
+        map_u, map_v = self._distortion
+        if mode == "rgb":
+            import cv2  # only a distorted camera needs OpenCV
+
+            return cv2.remap(ideal, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        side = ideal.shape[0]
+        rows = np.clip(np.rint(map_v).astype(int), 0, side - 1)
+        cols = np.clip(np.rint(map_u).astype(int), 0, side - 1)
+        return ideal[rows, cols]
 
     def robot_mask(self, camera: str) -> np.ndarray:
         """Pixels (bool, H x W) of ``camera``'s image showing any robot geom (segmentation render)."""

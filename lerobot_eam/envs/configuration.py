@@ -35,6 +35,7 @@ from lerobot_eam.envs.grasp_geometry import (
     OBJECT_HEIGHT_RANGE_M,
     grasp_height_for,
 )
+from lerobot_eam.envs.perspective import CAMERAS, PERSPECTIVE_FIELDS, validate_camera
 from lerobot_eam.envs.schedule import DEFAULT_FPS, GraspSchedule
 from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace, WorkspaceConfig
 
@@ -54,7 +55,7 @@ GENERATION_FILE = "meta/eam_generation.json"
 # Fields added after datasets were recorded without them, whose defaults behave as before: at their
 # defaults a generation identity leaves them out, so those datasets keep their identity (they
 # still ``--resume``) and the experiment caches keyed by it keep their names.
-OMITTED_AT_DEFAULT = ("object_height", "size_jitter", "depth_camera", "start_pose")
+OMITTED_AT_DEFAULT = ("object_height", "size_jitter", "depth_camera", "start_pose", "camera", *PERSPECTIVE_FIELDS, "markers")
 
 
 @dataclass
@@ -72,9 +73,11 @@ class PandaGraspConfig(WorkspaceConfig):
             factor drawn uniformly from [1 - size_jitter, 1 + size_jitter]. 0 (the default) keeps
             today's objects. The bound keeps the grasped side within the gripper opening with a
             margin (see :data:`MAX_SIZE_JITTER`).
-        depth_camera: also observe the top camera's depth as heights above the table top, metres
-            (``obs["depth"]``: ``"top_depth"`` live if ``live_camera``, ``"top_home_depth"`` at
-            reset if ``home_camera``; float32 (H, W, 1), the table top is 0).
+        depth_camera: also observe the top camera's depth, metres (``obs["depth"]``: ``"top_depth"``
+            live if ``live_camera``, ``"top_home_depth"`` at reset if ``home_camera``; float32
+            (H, W, 1)): heights above the table top (the table is 0) from the orthographic camera,
+            z-depth (distance along the optical axis, as an RGB-D camera reports it) from the
+            perspective one.
         rotation: target yaw at reset: ``"none"`` (0), ``"90"`` (pi/2), ``"random"`` (U[-pi/2, pi/2]).
         distractors: number of other shapes (boxes/cylinders of random size and non-red colour)
             placed anywhere in the workspace without overlapping the target.
@@ -83,7 +86,23 @@ class PandaGraspConfig(WorkspaceConfig):
             or ``"box:x_min,x_max,y_min,y_max"`` in metres (base frame).
         image_size: side of the square top image = action map, pixels.
         workspace_*: the workspace rectangle in the base frame, metres.
-        camera_yaw_deg: yaw of the top camera about the workspace centre (thesis 8.1).
+        camera_yaw_deg: yaw of the top camera about the workspace centre (thesis 8.1). With the
+            perspective camera it turns only the workspace grid (the map a rectifying policy builds).
+        camera: the top camera: ``"orthographic"`` (the default: straight down, its image exactly
+            the workspace, the thesis' Assumption 1) or ``"perspective"``, a pinhole camera (the
+            orthographic view stays in the scene as camera ``top_orthographic``).
+        camera_x_m, camera_y_m, camera_z_m, camera_tilt_deg, camera_pan_deg, camera_fov_deg: the
+            perspective camera's centre (base frame, metres; by default beyond the workspace's far
+            edge, off to the side, 85 cm up), its optical axis' tilt from straight down and heading
+            on the table (base-frame yaw the image's up points along; default 34 deg towards the
+            workspace centre), its field of view (degrees; :mod:`lerobot_eam.envs.perspective`).
+        camera_k1, camera_k2: radial lens distortion of its images (OpenCV's k1, k2), applied by
+            resampling MuJoCo's ideal render.
+        camera_jitter_m, camera_jitter_deg: per-episode pose jitter, drawn at every reset from the
+            reset seed's generator (after the objects): each position coordinate moves by
+            U[-j, j] metres, tilt, pan and roll by U[-j, j] degrees.
+        markers: lay the calibration board (:mod:`lerobot_eam.marker_board`) on the table, visual
+            only: what ``python -m lerobot_eam.calibrate --render`` photographs.
         live_camera: return the live top image every step (key ``top``). Off, steps render
             nothing and only ``top_home`` (rendered once, at reset) is returned: all a map
             policy that plans once from the home view reads, and much cheaper per step
@@ -144,6 +163,18 @@ class PandaGraspConfig(WorkspaceConfig):
     success_hold_steps: int = 2
     yaw_tolerance_deg: float = 20.0
     episode_log: str | None = None
+    camera: str = "orthographic"
+    camera_x_m: float = 1.0
+    camera_y_m: float = 0.3
+    camera_z_m: float = 0.85
+    camera_tilt_deg: float = 34.0
+    camera_pan_deg: float = -148.0
+    camera_fov_deg: float = 45.0
+    camera_k1: float = 0.0
+    camera_k2: float = 0.0
+    camera_jitter_m: float = 0.0
+    camera_jitter_deg: float = 0.0
+    markers: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.object_height, (int, float)) and not isinstance(self.object_height, bool):
@@ -185,6 +216,7 @@ class PandaGraspConfig(WorkspaceConfig):
             )
         self.workspace  # noqa: B018  (validates the rectangle)
         self.region_box_m()  # validates the region string
+        validate_camera(self)
 
     @property
     def camera_names(self) -> list[str]:
@@ -350,6 +382,7 @@ __all__ = [
     "DEFAULT_FPS",
     "GENERATION_FILE",
     "OBJECTS",
+    "CAMERAS",
     "RANDOM_HEIGHT",
     "ROTATIONS",
     "START_POSES",

@@ -56,7 +56,8 @@ SETTLE_STEPS = 50  # physics steps at reset so that objects rest on the table
 
 
 class PandaGraspEnv(gym.Env):
-    """Franka Panda grasping one target box among distractors, seen by an aligned top camera.
+    """Franka Panda grasping one target box among distractors, seen by a top camera: aligned with
+    the workspace (orthographic, the default) or a posed perspective one (``config.camera``).
 
     Observation (dict):
         ``pixels``: ``{"top": uint8 (H, W, 3)}`` live top image if ``config.live_camera``; plus
@@ -66,9 +67,9 @@ class PandaGraspEnv(gym.Env):
         open .. 1 closed, measured from the finger joints), fields
         :data:`~lerobot_eam.envs.features.TCP_FIELDS`.
         ``depth`` (only if ``config.depth_camera``): ``{"top_depth": float32 (H, W, 1)}`` the live top
-        camera's depth as heights above the table top (base-frame z, metres; the table is 0) if
-        ``config.live_camera``, plus ``"top_home_depth"`` (taken at reset) if ``config.home_camera``.
-        Pixel (r, c) is the same point as in the RGB images.
+        camera's depth (orthographic: heights above the table top, base-frame z, metres; perspective:
+        z-depth, metres) if ``config.live_camera``, plus ``"top_home_depth"`` (taken at reset) if
+        ``config.home_camera``. Pixel (r, c) is the same point as in the RGB images.
     Action: float32 [x, y, z, yaw, gripper]: absolute TCP target in the base frame, clipped to
         safe bounds. ``step`` moves the commanded TCP towards it along a straight line under the
         speed limits, solves IK with mink and runs the physics.
@@ -122,15 +123,7 @@ class PandaGraspEnv(gym.Env):
         self.task = f"grasp the red {'cube' if config.object == 'cube' else 'rectangle'}"
         self.task_description = self.task
 
-        scene = SceneSpec(
-            workspace=self.workspace,
-            target_half_size_m=config.object_half_size_m,
-            num_distractors=config.distractors,
-            # The random start pose is checked against the wrist camera's view, rendered or not.
-            wrist_camera=config.wrist_camera or config.start_pose == "random",
-            render_width_px=config.render_size,
-            render_height_px=config.render_size,
-        )
+        scene = SceneSpec.for_env(config)
         self.model = build_model(scene)
         self.model.opt.timestep = config.control_dt_s / config.physics_substeps
         self.data = mujoco.MjData(self.model)
@@ -147,7 +140,8 @@ class PandaGraspEnv(gym.Env):
         self._distractor_geoms = [self.model.geom(f"distractor_{i}_geom").id for i in range(config.distractors)]
         self._distractor_qpos_adr = [self.model.joint(f"distractor_{i}_joint").qposadr[0] for i in range(config.distractors)]
         n = config.image_size
-        self.cameras = EnvCameras(self.model, self.data, n, config.render_size, wrist=scene.wrist_camera)
+        self.cameras = EnvCameras(self.model, self.data, n, config.render_size, wrist=scene.wrist_camera,
+                                  top=scene.top_camera)
 
         self.action_space = action_space(self.workspace)
         self.observation_space = observation_space(n, config.camera_names, config.depth_camera_names)
@@ -193,14 +187,14 @@ class PandaGraspEnv(gym.Env):
         for adr, (x, y, yaw, half_h) in zip(self._distractor_qpos_adr, self._distractor_poses, strict=True):
             self.data.qpos[adr : adr + 3] = [x, y, TABLE_TOP_Z_M + half_h]
             self.data.qpos[adr + 3 : adr + 7] = [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
-
+        self.cameras.new_episode(self.np_random)  # the perspective camera's jitter, if any
         mujoco.mj_forward(self.model, self.data)
         for _ in range(SETTLE_STEPS):
             mujoco.mj_step(self.model, self.data)
 
         # Rendered with the arm parked, before a random start moves it into the view.
         self._home_image = self.cameras.image(TOP_CAMERA)
-        self._home_depth = self.cameras.height_map() if self.config.depth_camera else None
+        self._home_depth = self.cameras.top_depth() if self.config.depth_camera else None
         self._cmd_arm_q = PARK_QPOS.copy() if self.config.start_pose == "home" else self._place_at_random_start()
         self._cmd_pos = self.data.site_xpos[self._tcp_site].copy()
         self._cmd_yaw = 0.0
@@ -213,7 +207,7 @@ class PandaGraspEnv(gym.Env):
             live, live_depth = self._home_image, self._home_depth
         else:
             live = self.cameras.image(TOP_CAMERA) if self.config.live_camera else None
-            live_depth = self.cameras.height_map() if self.config.depth_camera and self.config.live_camera else None
+            live_depth = self.cameras.top_depth() if self.config.depth_camera and self.config.live_camera else None
         return self._observation(live, live_depth), self._info()
 
     def step(self, action):
@@ -266,7 +260,7 @@ class PandaGraspEnv(gym.Env):
         is_success = self._outcome.is_success
         terminated = bool(is_success and self.config.terminate_on_success)
         live = self.config.live_camera
-        depth = self.cameras.height_map() if live and self.config.depth_camera else None
+        depth = self.cameras.top_depth() if live and self.config.depth_camera else None
         obs = self._observation(self.cameras.image(TOP_CAMERA) if live else None, depth)
         return obs, float(is_success), terminated, False, self._info()
 

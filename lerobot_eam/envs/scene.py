@@ -21,6 +21,8 @@ import mujoco
 import numpy as np
 
 from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M, OBJECT_HALF_SIZES_M
+from lerobot_eam.envs.perspective import PerspectiveCamera
+from lerobot_eam.marker_board import MarkerBoard
 from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace
 
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
@@ -36,6 +38,13 @@ PARK_QPOS = np.array([0.0, -1.25, 0.0, -2.45, 0.0, -0.3708, 0.0])
 
 TABLE_TOP_Z_M = 0.0
 TOP_CAMERA_HEIGHT_M = 1.5
+# With the perspective camera as "top", the orthographic one stays in the scene under this name
+# (a reference view of the same scene, e.g. for checking a rectification against it).
+ORTHOGRAPHIC_CAMERA = "top_orthographic"
+# The marker board (``markers=True``) is a visual-only box this thick on the table top: its printed
+# surface, where the calibration points are, is this high above the table.
+MARKER_BOARD_THICKNESS_M = 0.0005
+MARKER_TEXTURE_PX_PER_SQUARE = 160
 
 TARGET_RGBA = (0.85, 0.12, 0.1, 1.0)
 TARGET_MASS_KG = 0.1
@@ -61,6 +70,9 @@ class SceneSpec:
         num_distractors: number of distractor bodies (boxes and cylinders, sized at reset).
         include_objects: False builds the robot-only model the IK solver uses.
         wrist_camera: add an eye-in-hand camera on the hand.
+        top_camera: the perspective camera named ``"top"`` (the orthographic one is then
+            :data:`ORTHOGRAPHIC_CAMERA`); None: the orthographic camera is ``"top"``.
+        markers: a calibration board lying on the table (visual only: nothing collides with it).
     """
 
     workspace: Workspace
@@ -70,6 +82,30 @@ class SceneSpec:
     wrist_camera: bool = False
     render_width_px: int = 256
     render_height_px: int = 256
+    top_camera: PerspectiveCamera | None = None
+    markers: MarkerBoard | None = None
+
+    @classmethod
+    def for_env(cls, config) -> SceneSpec:
+        """The scene of a :class:`~lerobot_eam.envs.configuration.PandaGraspConfig`."""
+        ws = config.workspace
+        return cls(
+            workspace=ws,
+            target_half_size_m=config.object_half_size_m,
+            num_distractors=config.distractors,
+            # The random start pose is checked against the wrist camera's view, rendered or not.
+            wrist_camera=config.wrist_camera or config.start_pose == "random",
+            render_width_px=config.render_size,
+            render_height_px=config.render_size,
+            top_camera=PerspectiveCamera.from_config(config),
+            markers=env_marker_board(ws) if config.markers else None,
+        )
+
+
+def env_marker_board(ws: Workspace) -> MarkerBoard:
+    """The board ``markers=True`` lays on the table: the default layout, centred on the workspace."""
+    cx, cy = ws.center_m
+    return MarkerBoard(centre_x_m=cx, centre_y_m=cy, surface_z_m=TABLE_TOP_Z_M + MARKER_BOARD_THICKNESS_M)
 
 
 def franka_assets_dir() -> str:
@@ -88,7 +124,7 @@ def franka_assets_dir() -> str:
     return path
 
 
-def _top_camera_xml(ws: Workspace) -> str:
+def _top_camera_xml(ws: Workspace, name: str = "top") -> str:
     cx, cy = ws.center_m
     # Orthographic: fovy is the view *height* in metres, so the image is exactly the workspace.
     # xyaxes: at yaw 0 image right = base -y, image up = base +x; a yaw turns both about +z.
@@ -101,14 +137,48 @@ def _top_camera_xml(ws: Workspace) -> str:
             f"exactly the workspace); got {ws.size_m} m and {ws.height_px}x{ws.width_px} px"
         )
     return (
-        f'<camera name="top" mode="fixed" projection="orthographic" fovy="{ws.size_m[0]}" '
+        f'<camera name="{name}" mode="fixed" projection="orthographic" fovy="{ws.size_m[0]}" '
         f'pos="{cx} {cy} {TOP_CAMERA_HEIGHT_M}" '
         f'xyaxes="{right[0]:.9f} {right[1]:.9f} 0 {up[0]:.9f} {up[1]:.9f} 0"/>'
     )
 
 
-def _scene_xml(spec: SceneSpec) -> str:
+def _perspective_camera_xml(camera: PerspectiveCamera, size_px: int) -> str:
+    # MuJoCo renders the ideal pinhole over the field the recorded (distorted) image needs.
+    _, fov = camera.render_geometry(size_px)
+    pos = " ".join(f"{v:.9f}" for v in camera.position_m)
+    quat = " ".join(f"{v:.12f}" for v in camera.mujoco_quat())
+    return f'<camera name="top" mode="fixed" pos="{pos}" quat="{quat}" fovy="{fov:.9f}"/>'
+
+
+def _cameras_xml(spec: SceneSpec) -> str:
     ws = spec.workspace
+    if spec.top_camera is None:
+        return _top_camera_xml(ws)
+    return _perspective_camera_xml(spec.top_camera, ws.height_px) + _top_camera_xml(ws, ORTHOGRAPHIC_CAMERA)
+
+
+def _marker_xml(board: MarkerBoard, texture_path: str) -> tuple[str, str]:
+    """(asset, geom) XML of the board. The texture's columns run along the box's local +x and its
+    rows up along local +y, so the box turns a quarter less than the board for the printed up to
+    point along the board's yaw."""
+    half_z = board.surface_z_m / 2 - TABLE_TOP_Z_M / 2
+    asset = (
+        f'<asset><texture name="marker_board" type="2d" file="{texture_path}"/>'
+        '<material name="marker_board" texture="marker_board" specular="0" shininess="0" reflectance="0"/></asset>'
+    )
+    geom = (
+        f'<geom name="marker_board" type="box" material="marker_board" contype="0" conaffinity="0" '
+        f'pos="{board.centre_x_m} {board.centre_y_m} {TABLE_TOP_Z_M + half_z}" size="{board.side_m / 2} {board.side_m / 2} {half_z}" '
+        f'euler="0 0 {np.radians(board.yaw_deg) - np.pi / 2:.12f}"/>'
+    )
+    return asset, geom
+
+
+def _scene_xml(spec: SceneSpec, marker_texture_path: str | None = None) -> str:
+    ws = spec.workspace
+    marker_asset, marker_geom = _marker_xml(spec.markers, marker_texture_path) if spec.markers else ("", "")
+    top_render_px = spec.top_camera.render_geometry(ws.height_px)[0] if spec.top_camera else 0
     objects = []
     if spec.include_objects:
         hx, hy, hz = spec.target_half_size_m
@@ -142,9 +212,10 @@ def _scene_xml(spec: SceneSpec) -> str:
   <visual>
     <!-- No shadows, no multisampling: software rendering is far cheaper, images stay crisp. -->
     <quality shadowsize="0" offsamples="0"/>
-    <global offwidth="{max(spec.render_width_px, ws.width_px, IMAGE_SIZE_PX)}" offheight="{max(spec.render_height_px, ws.height_px, IMAGE_SIZE_PX)}"/>
+    <global offwidth="{max(spec.render_width_px, ws.width_px, IMAGE_SIZE_PX, top_render_px)}" offheight="{max(spec.render_height_px, ws.height_px, IMAGE_SIZE_PX, top_render_px)}"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
   </visual>
+  {marker_asset}
   <worldbody>
     <light name="sun" directional="true" pos="0.5 0 3" dir="0 0 -1" diffuse="0.4 0.4 0.4" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.25 0.25 0.28 1"/>
@@ -154,7 +225,8 @@ def _scene_xml(spec: SceneSpec) -> str:
     <body name="robot_base" pos="0 0 {TABLE_TOP_Z_M}">
       <include file="franka_assets/chain.xml"/>
     </body>
-    {_top_camera_xml(ws)}
+    {marker_geom}
+    {_cameras_xml(spec)}
     <camera name="overview" mode="fixed" pos="{cx + 0.9} {cy - 0.9} 0.9" xyaxes="0.707 0.707 0 -0.35 0.35 0.87" fovy="45"/>
     {"".join(objects)}
   </worldbody>
@@ -193,8 +265,13 @@ def build_model(spec: SceneSpec) -> mujoco.MjModel:
     with tempfile.TemporaryDirectory(prefix="eam_scene_") as tmp:
         os.symlink(assets, os.path.join(tmp, "franka_assets"))
         path = os.path.join(tmp, "scene.xml")
+        texture = os.path.join(tmp, "marker_board.png") if spec.markers else None
+        if texture:
+            import cv2  # only a marker scene needs OpenCV
+
+            cv2.imwrite(texture, spec.markers.image(MARKER_TEXTURE_PX_PER_SQUARE))
         with open(path, "w") as f:
-            f.write(_scene_xml(spec))
+            f.write(_scene_xml(spec, texture))
         mj_spec = mujoco.MjSpec.from_file(path)
         link7 = mj_spec.body("panda0_link7")
         # A site at the TCP lets IK and the metrics address it directly; same orientation as
