@@ -117,3 +117,13 @@ def test_a_perspective_scene_keeps_the_orthographic_view_as_a_reference():
         perspective.close()
         orthographic.close()
     np.testing.assert_array_equal(reference, obs["pixels"]["top_home"])
+
+
+def test_lerobot_eval_flags_set_the_perspective_camera():
+    import draccus
+
+    from lerobot_eam.envs.lerobot_env import EamPandaEnvConfig
+
+    cfg = draccus.parse(EamPandaEnvConfig, args=["--camera=perspective", "--camera_tilt_deg=36", "--camera_jitter_m=0.02"])
+    env = cfg.gym_kwargs["config"]
+    assert (env["camera"], env["camera_tilt_deg"], env["camera_jitter_m"]) == ("perspective", 36.0, 0.02)
