@@ -516,6 +516,7 @@ def test_c8_layers_nearly_equivariant_at_45_degrees():
     assert c8 < 0.1 and c8 < 0.25 * plain, (c8, plain)
 
 
+@pytest.mark.slow
 def test_c8_backbone_more_equivariant_at_45_degrees_than_plain_unet():
     """Depth-2 backbones at init with the same channels: C8 well below the plain UNet at 45 degrees."""
     c8 = mean_rotation_error(lambda: make_backbone("C8", depth=2))
@@ -526,6 +527,7 @@ def test_c8_backbone_more_equivariant_at_45_degrees_than_plain_unet():
     assert rotation_error(make_backbone("C8", depth=2), math.pi / 2, 0) < 1e-3
 
 
+@pytest.mark.slow
 def test_antialiased_c8_at_default_depth_is_near_the_45_degree_target():
     """At the default depth 3, C8 with ``antialias=True`` errs at 45 degrees at most 0.33x as much as the max-pool plain UNet.
 

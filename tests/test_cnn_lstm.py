@@ -182,6 +182,7 @@ def test_a_dataset_without_velocity_labels_is_refused_naming_the_keys_and_the_ge
     assert str(list(VELOCITY_LABEL_FEATURES)) in str(e.value) and "python -m datasets_gen --expert velocity" in str(e.value)
 
 
+@pytest.mark.slow
 def test_the_label_table_holds_each_frames_labels_by_its_index(tmp_path):
     ds = make_velocity_dataset(tmp_path / "vel", num_episodes=2, max_frames=6)
     table = read_label_table(tmp_path / "vel")

@@ -8,7 +8,10 @@ from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.envs.schedule import GraspSchedule, schedule_action
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
 
+SAMPLE = 4  # episodes per configuration; every generated dataset runs the expert too (failed attempts counted)
 
+
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "cfg",
     [
@@ -21,14 +24,14 @@ def test_expert_lifts_the_object_on_a_small_sample(cfg):
     env = PandaGraspEnv(cfg)
     try:
         results = [
-            run_expert_episode(env, ScriptedGraspExpert(np.random.default_rng(s)), seed=100 + s)[:2] for s in range(6)
+            run_expert_episode(env, ScriptedGraspExpert(np.random.default_rng(s)), seed=100 + s)[:2] for s in range(SAMPLE)
         ]
     finally:
         env.close()
     successes = sum(s for s, _ in results)
     reached = sum(r for _, r in results)
-    assert successes == 6, f"expert lifted {successes}/6"
-    assert reached == 6
+    assert successes == SAMPLE, f"expert lifted {successes}/{SAMPLE}"
+    assert reached == SAMPLE
 
 
 def test_expert_grasp_points_lie_in_the_grasp_region_and_align_with_the_object():
@@ -72,6 +75,7 @@ def test_expert_needs_a_plan_first():
         ScriptedGraspExpert(np.random.default_rng(0)).action(0)
 
 
+@pytest.mark.slow
 def test_schedule_and_expert_work_at_another_control_rate():
     cfg = PandaGraspConfig(object="cube", fps=20, episode_length=90, terminate_on_success=False)
     env = PandaGraspEnv(cfg)

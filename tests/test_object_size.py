@@ -171,6 +171,7 @@ def test_the_expert_grasps_each_object_at_its_mid_height(random_env):
         assert success
 
 
+@pytest.mark.slow
 def test_labels_and_depth_features_of_a_random_height_dataset(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

@@ -153,6 +153,7 @@ def bar_batch(size=32, seed=0, b=8):
     return {IMG: imgs, "action": torch.tensor(np.stack(labels), dtype=torch.float32)}
 
 
+@pytest.mark.slow
 def test_training_the_yaw_head_learns_the_bar_orientation_and_every_action_carries_it():
     torch.manual_seed(0)
     policy = EAMPolicy(make_config(size=32, depth=2, backbone="unet", num_angles=4, loss="peak_l1_mse"))

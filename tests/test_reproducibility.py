@@ -19,6 +19,8 @@ STEPS = 2
 BATCH = 8
 SIZE_PX = 32  # small images keep the test fast; the weight tensors (where the bug was) keep their size
 
+pytestmark = pytest.mark.slow  # 8 trainings on 2 threads
+
 
 def synthetic_batches(ws, steps: int, batch: int) -> list[dict[str, torch.Tensor]]:
     """Random images and grasp labels spread over the whole workspace (base frame, metres)."""

@@ -47,6 +47,7 @@ def _train_step(policy, ds) -> float:
     return loss.item()
 
 
+@pytest.mark.slow
 def test_the_record_datasets_gen_writes_is_the_one_the_policy_reads(dataset):
     assert (Path(dataset.root) / GENERATION_FILE).is_file()  # datasets_gen writes the record where the policy reads it
     env = recorded_env_config(dataset.root)
@@ -62,6 +63,7 @@ def test_env_and_policy_take_their_shared_defaults_from_the_env_config():
     assert policy.schedule.scaled_to_fps(policy.fps) == env.schedule
 
 
+@pytest.mark.slow
 def test_a_policy_config_matching_the_dataset_trains(dataset, caplog):
     with caplog.at_level(logging.WARNING):
         policy = make_policy(EAMConfig(device="cpu"), ds_meta=dataset.meta)
@@ -79,6 +81,7 @@ def test_a_policy_config_matching_the_dataset_trains(dataset, caplog):
         ({"fps": 20}, "policy.fps = 20", "fps (meta/info.json) = 10"),
     ],
 )
+@pytest.mark.slow
 def test_a_policy_config_disagreeing_with_the_dataset_is_refused_naming_both_values(dataset, override, mine, theirs):
     with pytest.raises(ValueError) as e:
         make_policy(EAMConfig(device="cpu", **override), ds_meta=dataset.meta)
@@ -88,6 +91,7 @@ def test_a_policy_config_disagreeing_with_the_dataset_is_refused_naming_both_val
     assert f"--policy.{name}=" in msg  # the fix
 
 
+@pytest.mark.slow
 def test_evaluation_loads_a_checkpoint_without_any_dataset_check(dataset, tmp_path):
     policy = make_policy(EAMConfig(device="cpu"), ds_meta=dataset.meta)
     policy.save_pretrained(tmp_path)
@@ -96,6 +100,7 @@ def test_evaluation_loads_a_checkpoint_without_any_dataset_check(dataset, tmp_pa
     assert reloaded.config.workspace_settings() == policy.config.workspace_settings()
 
 
+@pytest.mark.slow
 def test_a_merged_dataset_without_the_record_trains_with_a_warning(dataset, tmp_path, caplog):
     # LeRobot's merge (what `lerobot-edit-dataset --operation.type merge` runs) keeps only its own metadata.
     merged = merge_datasets([dataset, dataset], output_repo_id="test/eam_merged", output_dir=tmp_path / "merged")

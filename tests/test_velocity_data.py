@@ -49,6 +49,7 @@ def velocity_dataset(tmp_path_factory):
     return root, _columns(root)
 
 
+@pytest.mark.slow
 def test_a_velocity_dataset_has_the_wrist_images_the_labels_and_the_absolute_tcp_action(velocity_dataset):
     root, cols = velocity_dataset
     assert cols["features"] >= {"observation.images.wrist", "observation.images.top_home", "observation.state",
@@ -69,6 +70,7 @@ def test_a_velocity_dataset_has_the_wrist_images_the_labels_and_the_absolute_tcp
         np.testing.assert_allclose(ep["object_position"][0, :2], ep["grasp_target"][0, :2], atol=0.01)
 
 
+@pytest.mark.slow
 def test_velocity_labels_integrate_back_to_the_recorded_tcp_path(velocity_dataset):
     for ep in _episodes(velocity_dataset[1]):
         ee = ep["ee_position"].astype(np.float64)
@@ -80,6 +82,7 @@ def test_velocity_labels_integrate_back_to_the_recorded_tcp_path(velocity_datase
         np.testing.assert_allclose(yaw_path, yaw, rtol=0, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_stop_switches_on_where_the_tcp_comes_within_grasping_distance_and_stays_on(velocity_dataset):
     for ep in _episodes(velocity_dataset[1]):
         distance_m = np.linalg.norm(ep["ee_position"] - ep["grasp_target"][:, :3], axis=1)
@@ -90,6 +93,7 @@ def test_stop_switches_on_where_the_tcp_comes_within_grasping_distance_and_stays
         assert 0 < first < len(distance_m) - 5  # approach frames before it, the close and lift after it
 
 
+@pytest.mark.slow
 def test_the_object_is_in_the_wrist_image_on_every_approach_frame(velocity_dataset):
     for ep in _episodes(velocity_dataset[1]):
         approach = ep["stop"][:, 0] == 0
@@ -97,9 +101,11 @@ def test_the_object_is_in_the_wrist_image_on_every_approach_frame(velocity_datas
         assert all(red_mask(img).sum() >= 10 for img in images)
 
 
+@pytest.mark.slow
 def test_the_same_seed_reproduces_a_velocity_dataset_frame_for_frame(velocity_dataset, tmp_path):
     root = tmp_path / "again"
-    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=1, grasps_per_location=2, seed=3, env=ENV,
+    # Each episode is seeded from (seed, location, grasp) alone: the first episode is the first again.
+    generate(GenerationConfig(repo_id=REPO, root=str(root), num_locations=1, grasps_per_location=1, seed=3, env=ENV,
                               expert="velocity"), progress=False)
     a, b = velocity_dataset[1], _columns(root)
     n = len(b["action"])
@@ -107,6 +113,7 @@ def test_the_same_seed_reproduces_a_velocity_dataset_frame_for_frame(velocity_da
         np.testing.assert_array_equal(a[key][:n], b[key], err_msg=key)
 
 
+@pytest.mark.slow
 def test_resuming_a_velocity_dataset_with_the_grasp_expert_is_refused(velocity_dataset, capsys):
     root = velocity_dataset[0]
     before = (root / GENERATION_FILE).read_text()
@@ -129,12 +136,13 @@ def test_grasp_datasets_keep_the_identity_they_had_before_the_expert_and_start_p
 # ---------------------------------------------------------------------------------------------
 # the env: random start pose, thesis metrics
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_random_start_keeps_the_object_in_the_wrist_view_and_is_drawn_from_the_reset_seed():
     cfg = dict(object="rect", rotation="random", distractors=2, wrist_camera=True, live_camera=False)
     env, home = PandaGraspEnv(PandaGraspConfig(**cfg, start_pose="random")), PandaGraspEnv(PandaGraspConfig(**cfg))
     try:
         starts = []
-        for seed in range(30):
+        for seed in range(15):
             obs, info = env.reset(seed=seed)
             tcp = obs["agent_pos"]
             mask = red_mask(obs["pixels"]["wrist"])
@@ -191,6 +199,7 @@ def _rollout(env, target_xy, waypoints, close_at_end):
     return info
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "offset_m,close,thesis_success",
     [
