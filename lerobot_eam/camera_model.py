@@ -35,7 +35,7 @@ from lerobot_eam.workspace import Workspace
 CALIBRATION_FORMAT = "lerobot_eam.calibration/1"
 DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3")
 CALIBRATE_COMMAND = "python -m lerobot_eam.calibrate"
-_UNDISTORT_ITERATIONS = 100
+_UNDISTORT_ITERATIONS = 50
 
 
 class CalibrationError(ValueError):
@@ -121,14 +121,28 @@ class CameraModel:
 
     def undistort_normalised(self, xy_distorted: np.ndarray) -> np.ndarray:
         """Distorted normalised coordinates -> ideal ones, the inverse of :meth:`distort_normalised`
-        (fixed-point iteration, as OpenCV's ``undistortPoints``; exact to ~1e-12 for the moderate
-        distortion of real lenses)."""
-        xy_distorted = np.asarray(xy_distorted, dtype=np.float64)
+        (Newton's method from the distorted point, which converges where the distortion is
+        invertible: to ~1e-15 in a few steps for real lenses)."""
+        target = np.asarray(xy_distorted, dtype=np.float64)
         if not self.has_distortion:
-            return xy_distorted.copy()
-        xy = xy_distorted.copy()
+            return target.copy()
+        k1, k2, p1, p2, k3 = self.distortion
+        xy = target.copy()
         for _ in range(_UNDISTORT_ITERATIONS):
-            xy = xy + (xy_distorted - self.distort_normalised(xy))
+            x, y = xy[..., 0], xy[..., 1]
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            d_radial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+            # The Jacobian of distort_normalised: [[a, b], [b, c]] (it is symmetric).
+            a = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
+            b = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
+            c = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
+            ex, ey = np.moveaxis(self.distort_normalised(xy) - target, -1, 0)
+            det = a * c - b * b
+            step = np.stack([(c * ex - b * ey) / det, (a * ey - b * ex) / det], axis=-1)
+            xy = xy - step
+            if np.all(np.abs(step) < 1e-12):  # a billionth of a pixel at any real focal length
+                break
         return xy
 
     def normalised_to_pixels(self, xy: np.ndarray) -> np.ndarray:
@@ -209,8 +223,8 @@ class CameraModel:
         if (width_px, height_px) != (self.width_px, self.height_px):
             raise CalibrationError(
                 f"{what} is {width_px}x{height_px} px but the calibration is for {self.width_px}x{self.height_px} px "
-                "images: calibrate the camera at the size it records "
-                f"(`{CALIBRATE_COMMAND} --image <a {width_px}x{height_px} photo> --out calibration.json`)"
+                f"images: calibrate at the size the camera records (`{CALIBRATE_COMMAND} --render --env.image_size=... "
+                f"--out calibration.json` in the sim, `--image <a {width_px}x{height_px} photo>` for a real camera)"
             )
 
     # -- calibration.json -----------------------------------------------------------------------

@@ -37,6 +37,15 @@ def test_deprojection_onto_the_table_inverts_projection_with_distortion():
     np.testing.assert_allclose(camera.pixels_to_plane(camera.project(points), 0.0), points, atol=1e-9)
 
 
+@pytest.mark.parametrize("distortion", [(-0.3, 0.1, 0, 0, 0), (0.3, 0, 0, 0, 0), (-0.15, 0.03, 0.001, -0.002, 0.01)],
+                         ids=["barrel", "pincushion", "tangential"])
+def test_undistortion_inverts_distortion_over_the_whole_image(distortion):
+    camera = CameraModel(640, 480, np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]), np.array(distortion))
+    v, u = np.mgrid[0:480:4, 0:640:4].astype(float)
+    pixels = np.stack([u, v], axis=-1)
+    np.testing.assert_allclose(camera.distort_pixels(camera.undistort_pixels(pixels)), pixels, atol=1e-9)
+
+
 def test_homography_and_rectification_map_agree_with_projection():
     camera = _truth(size_px=256)
     points = np.array([[0.3, -0.2, 0.0], [0.7, 0.1, 0.0], [0.5, 0.0, 0.0]])

@@ -25,7 +25,9 @@ def test_the_orthographic_default_keeps_every_dataset_identity():
     # Datasets recorded before the camera fields existed must keep their identity (and --resume).
     identity = PandaGraspConfig().identity_dict()
     assert not {"camera", "markers", *PERSPECTIVE_FIELDS} & set(identity)
-    assert PandaGraspConfig(camera="perspective").identity_dict()["camera"] == "perspective"
+    # A perspective dataset records where its camera was, defaults included.
+    perspective = PandaGraspConfig(camera="perspective").identity_dict()
+    assert perspective["camera"] == "perspective" and set(PERSPECTIVE_FIELDS) <= set(perspective)
 
 
 def test_the_default_perspective_camera_is_tilted_and_off_centre():

@@ -35,7 +35,7 @@ from lerobot_eam.envs.grasp_geometry import (
     OBJECT_HEIGHT_RANGE_M,
     grasp_height_for,
 )
-from lerobot_eam.envs.perspective import CAMERAS, PERSPECTIVE_FIELDS, validate_camera
+from lerobot_eam.envs.perspective import CAMERAS, PERSPECTIVE, PERSPECTIVE_FIELDS, validate_camera
 from lerobot_eam.envs.schedule import DEFAULT_FPS, GraspSchedule
 from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace, WorkspaceConfig
 
@@ -340,10 +340,10 @@ class PandaGraspConfig(WorkspaceConfig):
         return {f.name: getattr(self, f.name) for f in fields(PandaGraspConfig)}
 
     def identity_dict(self) -> dict:
-        """:meth:`to_dict` without the fields of :data:`OMITTED_AT_DEFAULT` that hold their default:
-        what a dataset's generation identity (and the experiment caches keyed by it) records."""
-        default = PandaGraspConfig()
-        return {k: v for k, v in self.to_dict().items() if k not in OMITTED_AT_DEFAULT or v != getattr(default, k)}
+        """:meth:`to_dict` without the fields of :data:`OMITTED_AT_DEFAULT` that hold their default (a
+        perspective camera's fields are all kept): what a dataset's generation identity records."""
+        default, kept = PandaGraspConfig(), PERSPECTIVE_FIELDS if self.camera == PERSPECTIVE else ()
+        return {k: v for k, v in self.to_dict().items() if k not in OMITTED_AT_DEFAULT or k in kept or v != getattr(default, k)}
 
     @classmethod
     def from_dict(cls, values: dict) -> PandaGraspConfig:
