@@ -331,7 +331,9 @@ def test_layer_exports_match(name):
 # ---------------------------------------------------------------------------------------------
 # backbones
 # ---------------------------------------------------------------------------------------------
-def _train_steps(net: nn.Module, steps: int = 3, size: int = 32) -> None:
+def _train_steps(net: nn.Module, steps: int = 3, size: int = 16) -> None:
+    """``steps`` Adam steps on random ``size``-px images: non-trivial weights and BN statistics (the
+    equivariance checked after it does not depend on the image size)."""
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     net.train()
     gen = torch.Generator().manual_seed(1)
@@ -354,7 +356,7 @@ def test_backbone_end_to_end_equivariant(name, trained):
         before = [p.detach().clone() for p in net.parameters()]
         _train_steps(net, 1)
         assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
-    x = torch.randn(2, 3, 32, 32)
+    x = torch.randn(2, 3, 16, 16)
     for mode in [True, False]:  # BN on batch statistics, then on running statistics
         net.train(mode)
         with torch.no_grad():
@@ -368,7 +370,7 @@ def test_non_zero_padding_keeps_equivariance_and_exports(name, padding_mode):
     net = make_backbone(name, depth=2, padding_mode=padding_mode)
     _train_steps(net)
     net.eval()
-    x = torch.randn(2, 3, 32, 32)
+    x = torch.randn(2, 3, 16, 16)
     with torch.no_grad():
         _check_equivariant(net, g, x, in_regular=False, out_regular=False)
         assert rel_err(net.export()(x), net(x)) <= TOL
@@ -398,7 +400,7 @@ def test_unknown_padding_mode_is_refused():
 def test_plain_unet_is_not_equivariant():
     # Control for the test above: the plain UNet does not commute with rot90.
     net = make_backbone("unet", depth=2).eval()
-    x = torch.randn(2, 3, 32, 32)
+    x = torch.randn(2, 3, 16, 16)
     with torch.no_grad():
         assert rel_err(net(torch.rot90(x, 1, (-2, -1))), torch.rot90(net(x), 1, (-2, -1))) > 1e-2
 
@@ -413,7 +415,7 @@ def test_export_matches_eval_module(name):
     assert not any(isinstance(m, EquivariantModule) for m in exported.modules())
     if name != "unet":
         assert any(isinstance(m, EquivariantModule) for m in net.modules())  # original untouched
-    x = torch.randn(2, 3, 32, 32)
+    x = torch.randn(2, 3, 16, 16)
     with torch.no_grad():
         assert rel_err(exported(x), net(x)) <= TOL
     assert rel_err(export_module(net)(x), net(x)) <= TOL
