@@ -23,6 +23,7 @@ def _fail(cmd: str, *args: str) -> list[str]:
     return (proc.stdout + proc.stderr).strip().splitlines()
 
 
+@pytest.mark.slow
 def test_a_bad_policy_value_in_lerobot_train_ends_with_its_message_and_no_codec_noise():
     lines = _fail("lerobot-train", "--policy.type=eam", "--policy.loss=foo", "--dataset.repo_id=x/y")
     assert f"policy.loss must be one of {LOSSES}, got 'foo'" in lines[-1]
@@ -32,6 +33,7 @@ def test_a_bad_policy_value_in_lerobot_train_ends_with_its_message_and_no_codec_
     assert not any("Traceback" in line or "libtorchcodec" in line for line in lines)
 
 
+@pytest.mark.slow
 def test_a_bad_env_value_in_lerobot_eval_ends_with_its_message():
     # The env is parsed before the policy is loaded, so the (missing) checkpoint is never read.
     lines = _fail("lerobot-eval", "--policy.path=/nonexistent", "--env.type=eam_panda", "--env.object=sphere")
@@ -47,11 +49,13 @@ def test_the_lerobot_env_config_raises_the_error_type_the_cli_reports(kwargs, ma
         EamPandaEnvConfig(**kwargs)
 
 
+@pytest.mark.slow
 def test_a_height_decoding_without_depth_ends_lerobot_train_with_its_fix():
     lines = _fail("lerobot-train", "--policy.type=eam", "--policy.height_source=learned", "--dataset.repo_id=x/y")
     assert "policy.height_source='learned' decodes the grasp height from an RGB-D input: set --policy.use_depth=true" in lines[-1]
 
 
+@pytest.mark.slow
 def test_lerobot_train_with_a_dataset_root_that_holds_no_dataset_ends_with_that_root_and_the_flags(tmp_path):
     missing = tmp_path / "no_dataset_here"
     lines = _fail("lerobot-train", "--policy.type=eam", "--dataset.repo_id=me/grasps", f"--dataset.root={missing}",
@@ -62,6 +66,7 @@ def test_lerobot_train_with_a_dataset_root_that_holds_no_dataset_ends_with_that_
     assert not any("OfflineModeIsEnabled" in line for line in lines)  # no fall-back to the Hub
 
 
+@pytest.mark.slow
 def test_lerobot_eval_with_a_training_output_dir_names_its_checkpoint(tmp_path):
     checkpoint = tmp_path / "checkpoints" / "last" / "pretrained_model"
     checkpoint.mkdir(parents=True)

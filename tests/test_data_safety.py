@@ -84,6 +84,7 @@ def _empty(root, episode: int) -> str:
 
 
 @pytest.mark.parametrize("damage,episode", [(_cut, 1), (_empty, 2)], ids=["cut-middle", "empty-last"])
+@pytest.mark.slow
 def test_repair_names_each_unreadable_episode_file_and_the_flag_that_drops_it(copy, capsys, damage, episode):
     rel = damage(copy, episode)
     before = _files(copy)
@@ -93,6 +94,7 @@ def test_repair_names_each_unreadable_episode_file_and_the_flag_that_drops_it(co
     assert _files(copy) == before  # without the flag nothing is dropped
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_dataset_that_does_not_load(copy, capsys):
     rel = _empty(copy, 2)
     before = _files(copy)
@@ -103,12 +105,14 @@ def test_resume_refuses_a_dataset_that_does_not_load(copy, capsys):
     assert _files(copy) == before  # no episode appended to it
 
 
+@pytest.mark.slow
 def test_open_dataset_names_the_unreadable_file_instead_of_a_loader_traceback(copy):
     rel = _cut(copy, 0)
     with pytest.raises(GenerationError, match=rel):
         open_dataset(copy)
 
 
+@pytest.mark.slow
 def test_dropping_unreadable_episodes_lists_them_and_a_resume_regenerates_them(base, copy, capsys):
     rel = _cut(copy, 1)
     assert cli_main(["repair", "--root", str(copy), "--drop-unreadable"]) == 0
@@ -131,6 +135,7 @@ def test_dropping_unreadable_episodes_lists_them_and_a_resume_regenerates_them(b
     assert _load(copy).num_episodes == 3
 
 
+@pytest.mark.slow
 def test_dropping_an_empty_last_file_keeps_the_episodes_before_it(base, copy):
     _empty(copy, 2)
     assert cli_main(["repair", "--root", str(copy), "--drop-unreadable"]) == 0
@@ -140,6 +145,7 @@ def test_dropping_an_empty_last_file_keeps_the_episodes_before_it(base, copy):
     assert not _data_file(copy, 2).exists()
 
 
+@pytest.mark.slow
 def test_merge_refuses_a_part_that_does_not_load(copy, tmp_path, capsys):
     rel = _cut(copy, 0)
     assert cli_main(["merge", "--roots", str(copy), "--root", str(tmp_path / "merged")]) == 2
@@ -157,6 +163,7 @@ def _interrupted_write_with_user_files(root) -> None:
     (root / "plots" / "lift.png").write_bytes(b"png")
 
 
+@pytest.mark.slow
 def test_repair_rolls_back_only_what_the_generator_wrote_and_says_so(copy, capsys):
     _interrupted_write_with_user_files(copy)
     assert cli_main(["repair", "--root", str(copy)]) == 0
@@ -167,6 +174,7 @@ def test_repair_rolls_back_only_what_the_generator_wrote_and_says_so(copy, capsy
     assert _load(copy).num_episodes == 3
 
 
+@pytest.mark.slow
 def test_the_rollback_at_the_next_run_keeps_user_files_and_warns(copy, caplog):
     _interrupted_write_with_user_files(copy)
     assert cli_main([*FLAGS, "--root", str(copy), "--num-locations", "3", "--resume"]) == 0
@@ -186,6 +194,7 @@ def test_image_sizes_the_default_policy_cannot_train_on_are_refused_before_anyth
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_resume_with_other_parameters_names_each_one_as_its_flag(base, capsys):
     before = _files(base)
     assert cli_main([*FLAGS, "--root", str(base), "--num-locations", "3", "--resume", "--object", "cube", "--seed", "1"]) == 2
@@ -195,6 +204,7 @@ def test_resume_with_other_parameters_names_each_one_as_its_flag(base, capsys):
     assert _files(base) == before
 
 
+@pytest.mark.slow
 def test_an_empty_existing_directory_is_a_new_root(tmp_path):
     root = tmp_path / "made_by_mkdir"
     root.mkdir()

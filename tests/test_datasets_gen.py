@@ -49,6 +49,7 @@ def reference(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_round_trip_keys_dtypes_shapes(reference):
     ds = _load(reference)
     assert ds.num_episodes == 6
@@ -64,6 +65,7 @@ def test_round_trip_keys_dtypes_shapes(reference):
         assert needle in card
 
 
+@pytest.mark.slow
 def test_grasp_target_maps_onto_the_object_in_frame_0(reference):
     ds = _load(reference)
     ws = Workspace()
@@ -79,6 +81,7 @@ def test_grasp_target_maps_onto_the_object_in_frame_0(reference):
         assert mask[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].any(), (i, r, c)
 
 
+@pytest.mark.slow
 def test_grasps_of_one_location_share_the_scene_but_not_the_grasp_point(reference):
     record = json.loads((Path(reference) / GENERATION_FILE).read_text())
     eps = record["episodes"]
@@ -87,6 +90,7 @@ def test_grasps_of_one_location_share_the_scene_but_not_the_grasp_point(referenc
     assert eps[0]["grasp_target"] != eps[1]["grasp_target"]
 
 
+@pytest.mark.slow
 def test_same_seed_reproduces_identical_actions_and_images(reference, tmp_path):
     root = tmp_path / "again"
     cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, grasps_per_location=2, seed=5, env=ENV)
@@ -98,6 +102,7 @@ def test_same_seed_reproduces_identical_actions_and_images(reference, tmp_path):
 
 
 
+@pytest.mark.slow
 def test_an_eam_dataset_without_the_live_camera_holds_the_same_demonstrations(reference, tmp_path):
     """--no-live-camera records only the reset-time top_home view EAM reads: same actions and the
     same home images as with the live camera, and no observation.images.top feature."""
@@ -165,6 +170,7 @@ def _bar_count(stderr: bytes) -> int:
     return int(counts[-1]) if counts else 0
 
 
+@pytest.mark.slow
 def test_sigint_and_sigkill_keep_exactly_the_counted_episodes_and_resume_completes_them(reference, tmp_path):
     from datasets_gen.generate import open_dataset
 
@@ -215,6 +221,7 @@ def test_sigint_and_sigkill_keep_exactly_the_counted_episodes_and_resume_complet
     assert not leftovers, f"staging, lock or snapshot left behind: {leftovers}"
 
 
+@pytest.mark.slow
 def test_a_second_generator_on_the_same_root_is_refused(reference, capsys):
     from datasets_gen.store import root_lock
 
@@ -226,6 +233,7 @@ def test_a_second_generator_on_the_same_root_is_refused(reference, capsys):
     assert "another generator is writing --root" in err and str(reference) in err and f"pid {os.getpid()}" in err
 
 
+@pytest.mark.slow
 def test_resume_with_fewer_locations_than_recorded_is_refused(reference, capsys):
     code = cli_main(_cli(reference, 2, ["--resume", "--no-progress"])[3:])
     assert code == 2
@@ -268,6 +276,7 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
     assert flags["repo_id"].required
 
 
+@pytest.mark.slow
 def test_existing_dataset_without_resume_is_refused_and_untouched(reference, capsys):
     before = sorted(p.stat().st_mtime_ns for p in Path(reference).rglob("*") if p.is_file())
     code = cli_main(["--repo-id", REPO, "--root", str(reference), "--num-locations", "3", "--object", "rect", "--no-progress"])
@@ -277,6 +286,7 @@ def test_existing_dataset_without_resume_is_refused_and_untouched(reference, cap
     assert before == after
 
 
+@pytest.mark.slow
 def test_resume_with_different_parameters_is_refused(reference, capsys):
     code = cli_main(["--repo-id", REPO, "--root", str(reference), "--num-locations", "3", "--object", "cube", "--resume", "--no-progress"])
     assert code == 2
@@ -308,6 +318,7 @@ def test_bad_repo_id_and_unknown_object(tmp_path, capsys):
     assert "invalid choice" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_push_publishes_into_a_local_hub_dir(reference, tmp_path):
     from datasets_gen.push import push
 
@@ -320,12 +331,14 @@ def test_push_publishes_into_a_local_hub_dir(reference, tmp_path):
         push(str(reference), str(tmp_path / "hub"), "someone/grasps")
 
 
+@pytest.mark.slow
 def test_hub_dir_layout(tmp_path):
     code = cli_main(["--repo-id", "me/tiny", "--hub-dir", str(tmp_path), "--num-locations", "1", "--no-progress"])
     assert code == 0
     assert (tmp_path / "me" / "tiny" / "meta" / "info.json").exists()
 
 
+@pytest.mark.slow
 def test_video_storage_round_trips(tmp_path):
     root = tmp_path / "vid"
     cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=1, seed=1, video=True, env=PandaGraspConfig(object="cube"))

@@ -48,6 +48,7 @@ def serial(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_two_workers_give_the_serial_dataset(serial, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -62,6 +63,7 @@ def test_two_workers_give_the_serial_dataset(serial, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["par"], "parts or lock left behind"
 
 
+@pytest.mark.slow
 def test_a_partial_dataset_and_the_rest_merge_into_the_serial_dataset(serial, tmp_path):
     """What ``--workers N --resume`` does after its workers: merge the existing root with the new parts, in place."""
     from datasets_gen.generate import LockedRoot, generate_slice
@@ -76,6 +78,7 @@ def test_a_partial_dataset_and_the_rest_merge_into_the_serial_dataset(serial, tm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grow", "grow.parts"]  # no merge or swap folder left
 
 
+@pytest.mark.slow
 def test_shards_merged_in_any_order_give_the_serial_dataset(serial, tmp_path, capsys):
     parts = [tmp_path / f"shard{i}" for i in range(3)]
     for i, part in enumerate(parts):
@@ -88,6 +91,7 @@ def test_shards_merged_in_any_order_give_the_serial_dataset(serial, tmp_path, ca
     assert_same_dataset(serial, tmp_path / "all")
 
 
+@pytest.mark.slow
 def test_merge_refuses_parts_of_other_runs(serial, tmp_path, capsys):
     other = tmp_path / "other"
     cfg = GenerationConfig(repo_id=REPO, root=str(other), num_locations=1, grasps_per_location=2, seed=4, env=ENV)

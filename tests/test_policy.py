@@ -59,6 +59,7 @@ def test_forward_gives_a_finite_loss_and_gradients(backbone):
 
 
 @pytest.mark.parametrize("backbone", ["unet", "C8", "D4"])
+@pytest.mark.slow
 def test_prior_head_init_starts_every_seed_at_the_best_flat_map(backbone):
     # The spread of the initial loss over seeds is what left some G-CNN trainings without a peak
     # after 400 steps (RESULTS.md): with head_init="prior" every seed starts at the loss of the
@@ -104,6 +105,7 @@ def test_prior_logit_is_the_mean_target_value():
     assert prior_logit(ws, "gradient", "softmax_ce") == 0.0  # softmax ignores a flat offset
 
 
+@pytest.mark.slow
 def test_training_brings_the_decoded_point_to_the_label():
     torch.manual_seed(0)
     policy = EAMPolicy(make_config(size=32, depth=2, backbone="unet", loss="softmax_ce", map_type="one_hot"))

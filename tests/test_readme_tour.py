@@ -196,6 +196,7 @@ def _dataset(repo_id: str, root: Path):
     return LeRobotDataset(repo_id, root=root)
 
 
+@pytest.mark.slow
 def test_tour_1_generates_a_lerobot_dataset_of_the_requested_episodes(tour):
     tour.run_through(0)
     gen = tour.commands[0]
@@ -205,6 +206,7 @@ def test_tour_1_generates_a_lerobot_dataset_of_the_requested_episodes(tour):
     assert "observation.images.top_home" in ds.meta.features
 
 
+@pytest.mark.slow
 def test_tour_2_trains_a_checkpoint_that_reloads_and_acts(tour):
     tour.run_through(1)
     ckpt = tour.path(tour.commands[1].flag("--output_dir")) / "checkpoints" / "last" / "pretrained_model"
@@ -221,6 +223,7 @@ def test_tour_2_trains_a_checkpoint_that_reloads_and_acts(tour):
     assert policy.select_action(obs).shape == (1, 5)
 
 
+@pytest.mark.slow
 def test_tour_3_evaluates_the_requested_episodes_with_a_per_episode_log(tour):
     tour.run_through(2)
     ev = tour.commands[2]
@@ -232,6 +235,7 @@ def test_tour_3_evaluates_the_requested_episodes_with_a_per_episode_log(tour):
     assert len(seeded) >= n and all("is_reached" in r and "yaw_error_deg" in r for r in seeded)
 
 
+@pytest.mark.slow
 def test_tour_4_publishes_the_same_dataset_at_the_destination(tour):
     tour.run_through(3)
     gen, push = tour.commands[0], tour.commands[3]
@@ -241,6 +245,7 @@ def test_tour_4_publishes_the_same_dataset_at_the_destination(tour):
     assert (published.num_episodes, published.num_frames) == (NUM_LOCATIONS, source.num_frames)
 
 
+@pytest.mark.slow
 def test_tour_5_trains_from_the_published_copy_by_repo_id(tour):
     tour.run_through(4)
     train = tour.commands[4]
