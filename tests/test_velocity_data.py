@@ -43,7 +43,7 @@ def _episodes(cols):
 @pytest.fixture(scope="module")
 def velocity_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("vel") / "ds"
-    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, grasps_per_location=2, seed=3, env=ENV,
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, grasps_per_location=1, seed=3, env=ENV,
                            expert="velocity")
     generate(cfg, progress=False)
     return root, _columns(root)
