@@ -169,6 +169,7 @@ def tiny_run(tmp_path_factory):
                                "--docs", str(base / "partial" / "docs")])
 
     r0 = runs / "rect2__unet__r0.json"
+    assert partial_rc == 0 and r0.exists(), "the first replicate's run failed: the story below needs it"
     log = Path(json.loads(r0.read_text())["tests"]["vertical"]["eval_dir"]) / "episodes.jsonl"
     records = [json.loads(line) for line in log.read_text().splitlines()]
     log.write_text("".join(json.dumps({k: v for k, v in r.items() if k not in STALE_KEYS}) + "\n" for r in records))
