@@ -258,13 +258,12 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
 
     parser = _generate_parser()
     flags = {a.dest: a for a in parser._actions if a.dest != "help"}
-    # The flags of the generator before the dataclass-built parser, plus --workers and --shard, and
-    # the object size and depth flags of issue H.
+    # Every flag a user may have typed stays, each default the dataclass field's.
     assert {a.option_strings[0] for a in flags.values()} == {
         "--repo-id", "--hub-dir", "--root", "--num-locations", "--grasps-per-location", "--object", "--rotation",
         "--region", "--distractors", "--image-size", "--fps", "--seed", "--video", "--wrist-camera", "--resume",
         "--checkpoint-every", "--no-progress", "--workers", "--shard", "--expert",
-        "--object-height", "--size-jitter", "--depth-camera",
+        "--object-height", "--size-jitter", "--depth-camera", "--live-camera",
     }
     for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
         for f in fields(cls):
