@@ -11,7 +11,7 @@ matplotlib.use("Agg")  # headless; never opens a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from lerobot_eam.envs.features import GRASP_TARGET_KEY, TOP_CAMERA, image_key  # noqa: E402
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, HOME_IMAGE_KEY, TOP_CAMERA, image_key  # noqa: E402
 from lerobot_eam.envs.grasp_geometry import FINGER_WIDTH_M, GRIPPER_OPENING_M  # noqa: E402
 from lerobot_eam.workspace import Workspace  # noqa: E402
 
@@ -28,10 +28,14 @@ def _to_hwc_uint8(img) -> np.ndarray:
 
 
 def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_episodes: int = 4, num_frames: int = 5) -> Path:
-    """Grid: one row per episode, frames evenly spaced over it; frame 0 marks the grasp target."""
+    """Grid: one row per episode, frames evenly spaced over it; frame 0 marks the grasp target.
+
+    Shows the live top camera, or ``top_home`` for a dataset recorded without it (``--no-live-camera``).
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset(repo_id, root=root)
+    key = _preview_image_key(ds)
     info_env = _workspace_from_dataset(ds)
     hf = ds.hf_dataset.with_format("numpy")
     ep_idx = np.asarray(hf["episode_index"])
@@ -43,7 +47,7 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
         for col, k in enumerate(picks):
             item = ds[int(idx[k])]
             ax = axes[row, col]
-            ax.imshow(_to_hwc_uint8(item[TOP_IMAGE_KEY].numpy()))
+            ax.imshow(_to_hwc_uint8(item[key].numpy()))
             ax.set_xticks([])
             ax.set_yticks([])
             if col == 0:
@@ -52,8 +56,13 @@ def dataset_preview(root: str | Path, repo_id: str, out_path: str | Path, num_ep
                 ax.plot(c, r, "x", color="cyan", markersize=9, mew=2)
                 ax.set_ylabel(f"episode {row}")
             ax.set_title(f"t={int(item['frame_index'])}", fontsize=8)
-    fig.suptitle(f"{repo_id}: top camera; x = expert grasp target (frame 0)", fontsize=10)
+    view = "top camera" if key == TOP_IMAGE_KEY else "top view at reset"
+    fig.suptitle(f"{repo_id}: {view}; x = expert grasp target (frame 0)", fontsize=10)
     return save_figure(fig, out_path, dpi=110)
+
+
+def _preview_image_key(ds) -> str:
+    return TOP_IMAGE_KEY if TOP_IMAGE_KEY in ds.meta.features else HOME_IMAGE_KEY
 
 
 def _workspace_from_dataset(ds) -> Workspace:
@@ -61,7 +70,7 @@ def _workspace_from_dataset(ds) -> Workspace:
 
     env = recorded_env_config(ds.root)
     if env is None:
-        shape = ds.meta.features[TOP_IMAGE_KEY]["shape"]
+        shape = ds.meta.features[_preview_image_key(ds)]["shape"]
         return Workspace(height_px=shape[0], width_px=shape[1])
     return env.workspace
 

@@ -119,6 +119,9 @@ def test_an_eam_dataset_without_the_live_camera_holds_the_same_demonstrations(re
     np.testing.assert_array_equal(np.asarray(hf["action"]), np.asarray(hf_ref["action"])[:n])
     for i in (0, n - 1):
         np.testing.assert_array_equal(ds[i]["observation.images.top_home"].numpy(), ref[i]["observation.images.top_home"].numpy())
+    from lerobot_eam.viz import dataset_preview  # the main job's report previews such a dataset
+
+    assert dataset_preview(root, REPO, tmp_path / "preview.png").read_bytes()[:4] == b"\x89PNG"
 
 def _cli(root, n, extra=()):
     return [
