@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--object", default="rect", choices=["cube", "rect"])
     ap.add_argument("--rotation", default="random", choices=list(ROTATIONS), help="object yaw at reset, training and evaluation")
     ap.add_argument("--backbones", nargs="+", default=["unet", "C8"])
-    ap.add_argument("--steps", type=int, default=200, help="training steps per backbone (batch 16)")
+    ap.add_argument("--steps", type=int, default=300, help="training steps per backbone (batch 16)")
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     args = ap.parse_args(argv)
