@@ -43,8 +43,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 
 import numpy as np
@@ -57,6 +55,7 @@ from lerobot.utils.random_utils import set_seed
 
 import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.envs.features import HOME_DEPTH_KEY, HOME_IMAGE_KEY
+from lerobot_eam.experiments.store import machine_info, machine_kind
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import NO_PEAK_DECODE_ERROR_MM, NO_PEAK_WINDOW_BATCHES
 
@@ -195,7 +194,7 @@ def main() -> None:
                 f"{prefix}episodes_over_20mm": int((err_mm > 20).sum()), f"{prefix}episodes": len(err_mm)}
 
     window = history[-NO_PEAK_WINDOW_BATCHES:]
-    record = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "root": args.root,
+    record = {"machine": machine_kind(machine_info()), "root": args.root,
               "backbone": args.backbone, "seed": args.seed, "steps": args.steps, "padding_mode": args.padding_mode,
               "depth": args.depth, "predict_yaw": args.predict_yaw, "loss": cfg.loss, "map_type": cfg.map_type,
               "map_sigma_px": cfg.map_sigma_px, "subpixel": cfg.subpixel, "antialias": cfg.antialias,

@@ -309,7 +309,7 @@ def test_publishing_while_an_invocation_runs_counts_that_invocation_once(tmp_pat
     time); the next restore and the invocation's own later updates must keep one entry, the latest,
     or the section's wall time counts the invocation twice."""
     cfg = parse_config(tiny_config("live"))
-    node = {"node": "vm", "cores": 2}
+    node = {"cpu": "Test CPU", "cores": 2}
     older = {"started_at": "2026-12-16 10:00:00", "wall_s": 50.0, "jobs": 2, "machine": node,
              "command": "python -m lerobot_eam.experiments run live --out results", "ran": ["a"]}
     snapshot = {"started_at": "2026-12-16 12:00:00", "wall_s": 100.0, "jobs": 2, "machine": node,
@@ -325,7 +325,7 @@ def test_publishing_while_an_invocation_runs_counts_that_invocation_once(tmp_pat
     invs = read_json(exp / "manifest.json")["invocations"]
     assert [i["wall_s"] for i in invs] == [50.0, 400.0] and invs[1]["ran"] == ["b", "c", "d"]
     # Two invocations started in the same second on other machines stay apart.
-    assert len(merge_invocations([live], [{**live, "machine": {"node": "other"}}])) == 2
+    assert len(merge_invocations([live], [{**live, "machine": {"cpu": "Other CPU", "cores": 2}}])) == 2
 
 
 @pytest.mark.slow
