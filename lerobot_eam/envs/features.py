@@ -29,6 +29,12 @@ ACTION_XY_MARGIN_M = 0.05
 # GRASP_TARGET_FIELDS (base frame, metres, radians).
 GRASP_TARGET_KEY = "grasp_target"
 GRASP_TARGET_FIELDS = ("x", "y", "z", "yaw")
+# A pick-and-place dataset's labels (tasks other than grasp, ``lerobot_eam.envs.tasks``): the
+# expert's place, the TCP pose at which the gripper opens, fields PLACE_TARGET_FIELDS (base frame,
+# metres, radians), and the frame's primitive (one pick and one place) within the episode, 0, 1, 2.
+PLACE_TARGET_KEY = "place_target"
+PLACE_TARGET_FIELDS = ("x", "y", "z", "yaw")
+PRIMITIVE_INDEX_KEY = "primitive_index"
 
 # Keys of the env's ``obs["pixels"]``; a LeRobot dataset stores camera ``c`` as ``image_key(c)``.
 TOP_CAMERA = "top"
