@@ -7,6 +7,7 @@ episode only after its commit. SIGINT finishes the current episode, commits it a
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -107,6 +108,41 @@ def _create_empty(root: Path, cfg: GenerationConfig, record: dict) -> None:
     os.replace(new, root)
 
 
+def load_episode_index(root: Path):
+    """The episode metadata of ``root`` without its ``stats/`` columns, as LeRobot's
+    ``load_episodes`` returns it (a ``datasets.Dataset`` with the same columns and rows)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from lerobot.datasets.utils import EPISODES_DIR
+
+    paths = sorted((Path(root) / EPISODES_DIR).glob("*/*.parquet"))
+    if not paths:
+        raise FileNotFoundError(f"no episode metadata under {Path(root) / EPISODES_DIR}")
+    tables = []
+    for path in paths:
+        names = [n for n in pq.read_schema(path).names if not n.startswith("stats/")]
+        tables.append(pq.read_table(path, columns=names))
+    return datasets.Dataset(datasets.table.InMemoryTable(pa.concat_tables(tables)))
+
+
+@contextlib.contextmanager
+def episode_index_loader():
+    """Within the block, LeRobot's writer loads the episode metadata with :func:`load_episode_index`.
+
+    ``LeRobotDataset.resume`` loads it through ``datasets.Dataset.from_parquet``, which converts every
+    column, the per-episode statistics included, into an Arrow cache before keeping the index
+    columns: most of the time a generated episode takes. The writer reads only those index columns.
+    """
+    from lerobot.datasets import dataset_metadata
+
+    original = dataset_metadata.load_episodes
+    dataset_metadata.load_episodes = load_episode_index
+    try:
+        yield
+    finally:
+        dataset_metadata.load_episodes = original
+
+
 def _append_episode(root: Path, cfg: GenerationConfig, record: dict, frames: list[dict], episode: dict) -> None:
     """One writer session for one episode, committed by the record (see :mod:`datasets_gen.store`)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -116,7 +152,8 @@ def _append_episode(root: Path, cfg: GenerationConfig, record: dict, frames: lis
     try:
         # The writer never decodes video; naming the backend skips LeRobot's torchcodec probe (0.4 s and
         # ~80 lines of load errors per call here).
-        ds = LeRobotDataset.resume(cfg.repo_id, root=root, video_backend="pyav")
+        with episode_index_loader():
+            ds = LeRobotDataset.resume(cfg.repo_id, root=root, video_backend="pyav")
         try:
             for frame in frames:
                 ds.add_frame(frame)

@@ -20,9 +20,16 @@ fi
 # [tool.ruff*] sections, so changing test or lint settings does not reinstall.
 STAMP="$VENV/.installed-$(awk '/^\[/ { skip = ($0 ~ /^\[tool\.(pytest|ruff)/) } !skip' "$ROOT/pyproject.toml" | sha1sum | cut -c1-12)"
 if [ ! -f "$STAMP" ]; then
-  echo "[setup] installing lerobot_policy_eam and its dependencies (first run: a few minutes)"
-  "$VENV/bin/python" -m pip install -q --upgrade pip
-  "$VENV/bin/python" -m pip install -q -e "$ROOT[test]"
+  echo "[setup] installing lerobot_policy_eam and its dependencies (first run: a minute or a few)"
+  # uv installs the same packages as pip from the same index, several times faster (it links
+  # cached wheels instead of unpacking them again); pip does it when uv cannot be installed.
+  # pip's configured constraints (`pip config get global.constraint`) apply to both.
+  constraint="$("$VENV/bin/python" -m pip config get global.constraint 2>/dev/null || true)"
+  if "$VENV/bin/python" -m pip install -q uv 2>/dev/null; then
+    "$VENV/bin/python" -m uv pip install -q --python "$VENV/bin/python" ${constraint:+-c "$constraint"} -e "$ROOT[test]"
+  else
+    "$VENV/bin/python" -m pip install -q -e "$ROOT[test]"
+  fi
   touch "$STAMP"
 fi
 export PATH="$VENV/bin:$PATH"

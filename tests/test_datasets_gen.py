@@ -380,3 +380,17 @@ def test_the_generator_modules_import_no_circle_and_stay_small():
 
     circles = sorted(name for name in graph if reaches(name, name))
     assert not circles, f"modules in an import circle: {circles}"
+
+
+@pytest.mark.slow
+def test_writer_episode_index_equals_lerobots(reference):
+    """The generator's writer sessions read the episode index without LeRobot's Arrow cache of the
+    statistics columns: what they read must be exactly what LeRobot's ``load_episodes`` returns."""
+    from lerobot.datasets.io_utils import load_episodes
+
+    from datasets_gen.serial import load_episode_index
+
+    ours, lerobots = load_episode_index(reference), load_episodes(reference)
+    assert ours.features == lerobots.features
+    assert ours.to_list() == lerobots.to_list()
+    assert len(ours) == 6
