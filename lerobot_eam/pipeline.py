@@ -3,7 +3,7 @@
 A preset of the experiment runner (:mod:`lerobot_eam.experiments`): one dataset of
 ``--num-locations`` demonstrations (``--object``, ``--rotation``: randomly rotated by default, no
 distractors, whole workspace; only the reset-time ``top_home`` view is recorded, all EAM reads),
-one EAM policy per backbone trained with ``lerobot-train`` (``--steps`` of batch 16, seed 1000,
+one EAM policy per backbone trained with ``lerobot-train`` (``--steps`` of ``--batch-size``, seed 1000,
 the recipe of ``configs/train_eam_*.json``), each evaluated with ``lerobot-eval`` on
 ``--eval-episodes`` episodes (seeds 1000, 1001, ...: positions and yaws not in the dataset); the
 policies predict the grasp yaw (EAM's ``predict_yaw``, the default); the backbones
@@ -41,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--object", default="rect", choices=["cube", "rect"])
     ap.add_argument("--rotation", default="random", choices=list(ROTATIONS), help="object yaw at reset, training and evaluation")
     ap.add_argument("--backbones", nargs="+", default=["unet", "C8"])
-    ap.add_argument("--steps", type=int, default=300, help="training steps per backbone (batch 16)")
+    ap.add_argument("--steps", type=int, default=300, help="training steps per backbone")
+    # Batch 8: the 75 images are seen ~32 times each in 300 steps, enough for both backbones to lift
+    # every test rectangle, at half the compute of batch 16 (RESULTS.md, "Main job").
+    ap.add_argument("--batch-size", type=int, default=8, help="training batch size")
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     args = ap.parse_args(argv)
@@ -52,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         name="main", title="lerobot-eam main job", thesis_section="", description=__doc__.split("\n\n")[1],
         datasets=[DatasetSpec(name=name, num_locations=args.num_locations, seed=args.seed,
                               env=PandaGraspConfig(object=args.object, rotation=args.rotation, live_camera=False))],
-        models=[ModelSpec(name=bb, label=f"EAM {bb}", policy="eam", args={"backbone": bb}, steps=args.steps, num_workers=0)
+        models=[ModelSpec(name=bb, label=f"EAM {bb}", policy="eam", args={"backbone": bb}, steps=args.steps,
+                              batch_size=args.batch_size, num_workers=0)
                 for bb in args.backbones],
         tests=[TestSpec(name="eval")], replicates=1, eval_episodes=args.eval_episodes,
     )
@@ -76,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Command: `bash scripts/main.sh` (`{command}`).", "",
         f"- dataset `{link.relative_to(out)}`: {ds['episodes']} episodes of {args.object}s (rotation {args.rotation}), "
         f"{ds['failed_attempts']} failed expert attempts dropped, generated in {fmt(ds['generation_s'])} s",
-        f"- training: `lerobot-train`, {args.steps} steps of batch 16 per backbone; evaluation: `lerobot-eval`, "
+        f"- training: `lerobot-train`, {args.steps} steps of batch {args.batch_size} per backbone; evaluation: `lerobot-eval`, "
         f"{args.eval_episodes} episodes (seeds {seeds[0]}..{seeds[1]}, positions not in the dataset)", "",
         "| backbone | is_success (lift) | is_reached (TCP in grasp region, yaw within tolerance) | median yaw error deg "
         "| lerobot pc_success | train s | eval s |", "|---|---|---|---|---|---|---|",
