@@ -19,7 +19,7 @@ from lerobot_eam.camera_model import CameraModel
 from lerobot_eam.envs.features import TOP_CAMERA
 from lerobot_eam.envs.ik import tcp_rotation
 from lerobot_eam.envs.perspective import PerspectiveCamera
-from lerobot_eam.envs.scene import TABLE_TOP_Z_M, TOP_CAMERA_HEIGHT_M
+from lerobot_eam.envs.scene import ROBOT_HIDEABLE_GROUP, TABLE_TOP_Z_M, TOP_CAMERA_HEIGHT_M
 
 
 def make_renderer(model: mujoco.MjModel, size_px: int) -> mujoco.Renderer:
@@ -61,6 +61,10 @@ class EnvCameras:
         self._distortion = top.distortion_maps(image_size_px) if top else None
         side = top.render_geometry(image_size_px)[0] if top else image_size_px
         self._top_renderer = make_renderer(model, side) if side != image_size_px else self._renderer
+        # What ``hide_robot`` renders with: the scene without the robot's geom group (a scene built
+        # with ``SceneSpec.hideable_robot``; elsewhere the arm stays in the image).
+        self._no_robot = mujoco.MjvOption()
+        self._no_robot.geomgroup[ROBOT_HIDEABLE_GROUP] = 0
 
     def new_episode(self, rng: np.random.Generator) -> None:
         """Pose the perspective top camera for a new episode: one draw of its jitter from ``rng``
@@ -81,22 +85,24 @@ class EnvCameras:
         return CameraModel.from_pose(self.data.cam_xpos[self._top_cam], axes, self.top.fov_deg, self.image_size_px,
                                      self.image_size_px, self.top.distortion)
 
-    def image(self, camera: str) -> np.ndarray:
-        """The RGB image of ``camera``, uint8 (H, W, 3), a fresh array."""
+    def image(self, camera: str, hide_robot: bool = False) -> np.ndarray:
+        """The RGB image of ``camera``, uint8 (H, W, 3), a fresh array; ``hide_robot``: without the arm
+        (a scene built with ``SceneSpec.hideable_robot``)."""
         if camera == TOP_CAMERA and self._distortion is not None:
-            return self._render_top("rgb")
-        self._renderer.update_scene(self.data, camera)
+            return self._render_top("rgb", hide_robot)
+        self._renderer.update_scene(self.data, camera, scene_option=self._no_robot if hide_robot else None)
         return self._renderer.render().copy()
 
-    def top_depth(self) -> np.ndarray:
+    def top_depth(self, hide_robot: bool = False) -> np.ndarray:
         """The top camera's depth image, float32 (H, W, 1), metres.
 
         Orthographic camera: heights above the table top (it looks straight down from
         ``TOP_CAMERA_HEIGHT_M``, so the height is the camera's z minus a pixel's depth).
         Perspective camera: z-depth, the distance along the optical axis, as an RGB-D camera
         reports it (:meth:`CameraModel.deproject_depth` turns it into base-frame points).
+        ``hide_robot`` as for :meth:`image`.
         """
-        depth = self._render_in_mode(TOP_CAMERA, "depth")
+        depth = self._render_in_mode(TOP_CAMERA, "depth", hide_robot)
         if self.top is not None:
             return depth.astype(np.float32)[..., None]
         return (TOP_CAMERA_HEIGHT_M - TABLE_TOP_Z_M - depth).astype(np.float32)[..., None]
@@ -115,18 +121,18 @@ class EnvCameras:
                 r.close()
         self._overview_renderer = None
 
-    def _render_in_mode(self, camera: str, mode: str) -> np.ndarray:
+    def _render_in_mode(self, camera: str, mode: str, hide_robot: bool = False) -> np.ndarray:
         """One render of ``camera`` in the renderer's ``"depth"`` or ``"segmentation"`` mode."""
         if camera == TOP_CAMERA and self._distortion is not None:
-            return self._render_top(mode)
+            return self._render_top(mode, hide_robot)
         getattr(self._renderer, f"enable_{mode}_rendering")()
         try:
-            self._renderer.update_scene(self.data, camera)
+            self._renderer.update_scene(self.data, camera, scene_option=self._no_robot if hide_robot else None)
             return self._renderer.render()
         finally:
             getattr(self._renderer, f"disable_{mode}_rendering")()
 
-    def _render_top(self, mode: str) -> np.ndarray:
+    def _render_top(self, mode: str, hide_robot: bool = False) -> np.ndarray:
         """The distorted perspective top image in ``mode`` (``"rgb"``, ``"depth"``, ``"segmentation"``):
         the wide ideal render resampled through the distortion maps (module docstring of
         :mod:`lerobot_eam.envs.perspective`), bilinear for colour, nearest for the rest."""
@@ -134,7 +140,7 @@ class EnvCameras:
         if mode != "rgb":
             getattr(r, f"enable_{mode}_rendering")()
         try:
-            r.update_scene(self.data, TOP_CAMERA)
+            r.update_scene(self.data, TOP_CAMERA, scene_option=self._no_robot if hide_robot else None)
             ideal = r.render()
         finally:
             if mode != "rgb":

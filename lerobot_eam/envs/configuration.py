@@ -36,14 +36,15 @@ from lerobot_eam.envs.grasp_geometry import (
     grasp_height_for,
 )
 from lerobot_eam.envs.perspective import CAMERAS, PERSPECTIVE, PERSPECTIVE_FIELDS, validate_camera
+from lerobot_eam.envs.regions import region_box_m
 from lerobot_eam.envs.schedule import DEFAULT_FPS, GraspSchedule
+from lerobot_eam.envs.tasks import GRASP_TASK, canonical_task, episode_steps, task_object, validate_task
 from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace, WorkspaceConfig
 
 logger = logging.getLogger(__name__)
 
 OBJECTS = ("cube", "rect")
 ROTATIONS = ("none", "90", "random")
-NAMED_REGIONS = ("full", "lower20", "left", "right")
 START_POSES = ("home", "random")
 RANDOM_HEIGHT = "random"
 
@@ -55,7 +56,8 @@ GENERATION_FILE = "meta/eam_generation.json"
 # Fields added after datasets were recorded without them, whose defaults behave as before: at their
 # defaults a generation identity leaves them out, so those datasets keep their identity (they
 # still ``--resume``) and the experiment caches keyed by it keep their names.
-OMITTED_AT_DEFAULT = ("object_height", "size_jitter", "depth_camera", "start_pose", "camera", *PERSPECTIVE_FIELDS, "markers")
+OMITTED_AT_DEFAULT = ("object_height", "size_jitter", "depth_camera", "start_pose", "camera", *PERSPECTIVE_FIELDS, "markers",
+                      "task")
 
 
 @dataclass
@@ -63,6 +65,9 @@ class PandaGraspConfig(WorkspaceConfig):
     """Parameters of ``lerobot_eam/PandaGrasp-v0``.
 
     Attributes:
+        task: ``"grasp"`` (the default: pick and lift the target) or a pick-and-place task,
+            ``"stack"``, ``"place"``, ``"pyramid"`` (:mod:`lerobot_eam.envs.tasks`; the gym id
+            ``"PandaGrasp-v0"`` also means grasp). A task fixes its object (``place``: the rectangle).
         object: target shape, ``"cube"`` (4 cm) or ``"rect"`` (9 x 3 x 4 cm box).
         object_height: the target's height: None (the default) keeps the object's own 4 cm; a number
             (or its string, as the CLI gives it) is a height in metres within
@@ -139,6 +144,7 @@ class PandaGraspConfig(WorkspaceConfig):
             out of ``lerobot-eval``, which only aggregates success).
     """
 
+    task: str = GRASP_TASK
     object: str = "cube"
     object_height: str | None = None
     size_jitter: float = 0.0
@@ -180,6 +186,8 @@ class PandaGraspConfig(WorkspaceConfig):
         if isinstance(self.object_height, (int, float)) and not isinstance(self.object_height, bool):
             # One spelling for the record: the CLI gives a string, Python callers may pass a number.
             self.object_height = repr(float(self.object_height))
+        self.task = canonical_task(self.task)
+        self.object = task_object(self.task, self.object)
         self.validate()
 
     def validate(self) -> None:
@@ -217,6 +225,7 @@ class PandaGraspConfig(WorkspaceConfig):
         self.workspace  # noqa: B018  (validates the rectangle)
         self.region_box_m()  # validates the region string
         validate_camera(self)
+        validate_task(self)
 
     @property
     def camera_names(self) -> list[str]:
@@ -284,6 +293,12 @@ class PandaGraspConfig(WorkspaceConfig):
         return math.pi / 2 if self.object == "cube" else math.pi
 
     @property
+    def episode_steps(self) -> int:
+        """Steps before truncation (``max_episode_steps``): ``episode_length``, per primitive scaled
+        for a pick-and-place task (:func:`~lerobot_eam.envs.tasks.episode_steps`)."""
+        return episode_steps(self.task, self.episode_length)
+
+    @property
     def control_dt_s(self) -> float:
         return 1.0 / self.fps
 
@@ -303,38 +318,9 @@ class PandaGraspConfig(WorkspaceConfig):
         return GraspSchedule().scaled_to_fps(self.fps)
 
     def region_box_m(self) -> tuple[float, float, float, float]:
-        """Spawn region of the target centre as (x_min, x_max, y_min, y_max), base frame, metres.
-
-        Named regions are defined in image terms (camera yaw 0: image up = +x, image left = +y).
-        """
-        ws = self.workspace
-        x0, x1, y0, y1 = ws.x_min_m, ws.x_max_m, ws.y_min_m, ws.y_max_m
-        cy = 0.5 * (y0 + y1)
-        if self.region == "full":
-            return (x0, x1, y0, y1)
-        if self.region == "lower20":
-            return (x0, x0 + 0.2 * (x1 - x0), y0, y1)
-        if self.region == "left":
-            return (x0, x1, cy, y1)
-        if self.region == "right":
-            return (x0, x1, y0, cy)
-        if self.region.startswith("box:"):
-            try:
-                bx0, bx1, by0, by1 = (float(v) for v in self.region[4:].split(","))
-            except ValueError:
-                raise ValueError(
-                    f"region {self.region!r}: a custom box is 'box:x_min,x_max,y_min,y_max' in metres"
-                ) from None
-            if not (bx0 < bx1 and by0 < by1):
-                raise ValueError(f"region {self.region!r}: need x_min < x_max and y_min < y_max")
-            if not (ws.contains(bx0, by0) and ws.contains(bx1, by1)):
-                raise ValueError(
-                    f"region {self.region!r} is not inside the workspace x [{x0}, {x1}] m, y [{y0}, {y1}] m"
-                )
-            return (bx0, bx1, by0, by1)
-        raise ValueError(
-            f"region must be one of {NAMED_REGIONS} or 'box:x_min,x_max,y_min,y_max', got {self.region!r}"
-        )
+        """Spawn region of the objects' centres as (x_min, x_max, y_min, y_max), base frame, metres
+        (:func:`~lerobot_eam.envs.regions.region_box_m`)."""
+        return region_box_m(self.region, self.workspace)
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(PandaGraspConfig)}

@@ -28,6 +28,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE, OBS_STR
 
 from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.features import TCP_DIM, image_key
+from lerobot_eam.envs.tasks import TASK_GYM_NAMES
 from lerobot_eam.errors import reported_by_cli
 
 DEPTH_OBS_KEY = "depth"
@@ -97,7 +98,9 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
             --env.type=eam_panda --env.object=rect --env.rotation=random --env.distractors=3
     """
 
-    task: str | None = "PandaGrasp-v0"
+    # LeRobot's own field is the env's task (``--env.task=grasp|stack|place|pyramid``); the gym id
+    # saved configs hold, "PandaGrasp-v0", still means grasp. ``__post_init__`` makes it the name.
+    task: str | None = TASK_GYM_NAMES["grasp"]
     # EnvConfig declares fps = 30 and, as the first base, its default would win over
     # PandaGraspConfig's: restate the env's own.
     fps: int = PandaGraspConfig.fps
@@ -129,7 +132,7 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
 
     @property
     def gym_id(self) -> str:
-        return f"lerobot_eam/{self.task}"
+        return f"lerobot_eam/{TASK_GYM_NAMES[self.task]}"
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         """LeRobot's vector env; with ``depth_camera`` each env is a :class:`DepthObservation`."""
@@ -159,5 +162,5 @@ class EamPandaEnvConfig(EnvConfig, PandaGraspConfig):
         return {
             "config": self.grasp_config().to_dict(),
             "render_mode": self.render_mode,
-            "max_episode_steps": self.episode_length,
+            "max_episode_steps": self.episode_steps,
         }

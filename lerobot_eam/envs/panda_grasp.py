@@ -51,6 +51,7 @@ from lerobot_eam.envs.scene import (  # noqa: E402
     build_model,
     set_box_size,
 )
+from lerobot_eam.envs.tasks import is_pick_place  # noqa: E402
 
 SETTLE_STEPS = 50  # physics steps at reset so that objects rest on the table
 
@@ -116,6 +117,8 @@ class PandaGraspEnv(gym.Env):
             config = PandaGraspConfig.from_dict({**config.to_dict(), **overrides})
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        if is_pick_place(config.task) and type(self) is PandaGraspEnv:
+            raise ValueError(f"task={config.task} runs in lerobot_eam.envs.pick_place.PickPlaceEnv, not PandaGraspEnv")
         self.config = config
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": config.fps}
@@ -167,26 +170,7 @@ class PandaGraspEnv(gym.Env):
         self.data.ctrl[:7] = PARK_QPOS
         self.data.ctrl[7:9] = FINGER_MAX_OPENING_M
         self.ik.reset(PARK_QPOS)
-
-        if options and "target_pose" in options:
-            # Explicit placement (tests, evaluation grids): [x, y, yaw] in the base frame.
-            x, y, yaw = (float(v) for v in options["target_pose"])
-            if not self.workspace.contains(x, y):
-                raise ValueError(f"target_pose ({x:.3f}, {y:.3f}) m is outside the workspace")
-            self._target_pose = np.array([x, y, yaw])
-        else:
-            self._target_pose = sample_target_pose(self.np_random, self.config, self.workspace, self._target_half_size_m)
-        hz = self._target_half_size_m[2]
-        a = self._target_qpos_adr
-        self.data.qpos[a : a + 3] = [self._target_pose[0], self._target_pose[1], TABLE_TOP_Z_M + hz]
-        self.data.qpos[a + 3 : a + 7] = [math.cos(self._target_pose[2] / 2), 0, 0, math.sin(self._target_pose[2] / 2)]
-
-        self._distractor_poses = sample_distractors(
-            self.np_random, self.model, self._distractor_geoms, self.workspace, self._target_pose, self._target_half_size_m
-        )
-        for adr, (x, y, yaw, half_h) in zip(self._distractor_qpos_adr, self._distractor_poses, strict=True):
-            self.data.qpos[adr : adr + 3] = [x, y, TABLE_TOP_Z_M + half_h]
-            self.data.qpos[adr + 3 : adr + 7] = [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+        self._place_objects(options)
         self.cameras.new_episode(self.np_random)  # the perspective camera's jitter, if any
         mujoco.mj_forward(self.model, self.data)
         for _ in range(SETTLE_STEPS):
@@ -263,6 +247,28 @@ class PandaGraspEnv(gym.Env):
         depth = self.cameras.top_depth() if live and self.config.depth_camera else None
         obs = self._observation(self.cameras.image(TOP_CAMERA) if live else None, depth)
         return obs, float(is_success), terminated, False, self._info()
+
+    def _place_objects(self, options: dict | None) -> None:
+        """Pose the target (``options["target_pose"]`` or drawn) and the distractors for a new episode."""
+        if options and "target_pose" in options:
+            # Explicit placement (tests, evaluation grids): [x, y, yaw] in the base frame.
+            x, y, yaw = (float(v) for v in options["target_pose"])
+            if not self.workspace.contains(x, y):
+                raise ValueError(f"target_pose ({x:.3f}, {y:.3f}) m is outside the workspace")
+            self._target_pose = np.array([x, y, yaw])
+        else:
+            self._target_pose = sample_target_pose(self.np_random, self.config, self.workspace, self._target_half_size_m)
+        hz = self._target_half_size_m[2]
+        a = self._target_qpos_adr
+        self.data.qpos[a : a + 3] = [self._target_pose[0], self._target_pose[1], TABLE_TOP_Z_M + hz]
+        self.data.qpos[a + 3 : a + 7] = [math.cos(self._target_pose[2] / 2), 0, 0, math.sin(self._target_pose[2] / 2)]
+
+        self._distractor_poses = sample_distractors(
+            self.np_random, self.model, self._distractor_geoms, self.workspace, self._target_pose, self._target_half_size_m
+        )
+        for adr, (x, y, yaw, half_h) in zip(self._distractor_qpos_adr, self._distractor_poses, strict=True):
+            self.data.qpos[adr : adr + 3] = [x, y, TABLE_TOP_Z_M + half_h]
+            self.data.qpos[adr + 3 : adr + 7] = [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
 
     def render(self):
         return self.cameras.overview()

@@ -22,6 +22,7 @@ import numpy as np
 
 from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M, OBJECT_HALF_SIZES_M
 from lerobot_eam.envs.perspective import PerspectiveCamera
+from lerobot_eam.envs.tasks import PATCH_THICKNESS_M, TASK_BLOCKS, goal_patch_half_m, is_pick_place
 from lerobot_eam.marker_board import MarkerBoard
 from lerobot_eam.workspace import IMAGE_SIZE_PX, Workspace
 
@@ -48,6 +49,12 @@ MARKER_TEXTURE_PX_PER_SQUARE = 160
 
 TARGET_RGBA = (0.85, 0.12, 0.1, 1.0)
 TARGET_MASS_KG = 0.1
+# Pick-and-place scenes (lerobot_eam.envs.tasks): the movable cubes beside the red target, blue then
+# yellow, of the target's mass; the flat goal patch, green. The robot's visible geoms go to this
+# geom group, which the home view's render hides (what the parked arm outside the view gives at reset).
+BLOCK_RGBA = ((0.1, 0.35, 0.85, 1.0), (0.95, 0.8, 0.1, 1.0))
+GOAL_PATCH_RGBA = (0.1, 0.7, 0.2, 1.0)
+ROBOT_HIDEABLE_GROUP = 2
 # Distractor colours: none of them is the target's red, so the task stays well defined.
 DISTRACTOR_PALETTE = (
     (0.1, 0.35, 0.85, 1.0),
@@ -73,6 +80,11 @@ class SceneSpec:
         top_camera: the perspective camera named ``"top"`` (the orthographic one is then
             :data:`ORTHOGRAPHIC_CAMERA`); None: the orthographic camera is ``"top"``.
         markers: a calibration board lying on the table (visual only: nothing collides with it).
+        blocks: movable 4 cm cubes ``block_<i>`` beside the target (pick-and-place tasks).
+        goal_patch_half_m: half extents (x, y) of the flat, visual-only goal patch ``goal_patch``
+            (posed at reset), metres; None: none.
+        hideable_robot: put the robot's visible geoms into :data:`ROBOT_HIDEABLE_GROUP`, so that a
+            render can leave the arm out.
     """
 
     workspace: Workspace
@@ -84,6 +96,9 @@ class SceneSpec:
     render_height_px: int = 256
     top_camera: PerspectiveCamera | None = None
     markers: MarkerBoard | None = None
+    blocks: int = 0
+    goal_patch_half_m: tuple[float, float] | None = None
+    hideable_robot: bool = False
 
     @classmethod
     def for_env(cls, config) -> SceneSpec:
@@ -99,6 +114,9 @@ class SceneSpec:
             render_height_px=config.render_size,
             top_camera=PerspectiveCamera.from_config(config),
             markers=env_marker_board(ws) if config.markers else None,
+            blocks=TASK_BLOCKS.get(config.task, 0),
+            goal_patch_half_m=goal_patch_half_m(config.task, config.object_half_size_m, OBJECT_HALF_SIZES_M["cube"]),
+            hideable_robot=is_pick_place(config.task),
         )
 
 
@@ -181,13 +199,18 @@ def _scene_xml(spec: SceneSpec, marker_texture_path: str | None = None) -> str:
     top_render_px = spec.top_camera.render_geometry(ws.height_px)[0] if spec.top_camera else 0
     objects = []
     if spec.include_objects:
-        hx, hy, hz = spec.target_half_size_m
-        objects.append(
-            f'<body name="target" pos="{ws.center_m[0]} {ws.center_m[1]} {TABLE_TOP_Z_M + hz}">'
-            f'<freejoint name="target_joint"/>'
-            f'<geom name="target_geom" type="box" size="{hx} {hy} {hz}" rgba="{" ".join(map(str, TARGET_RGBA))}" '
-            f'mass="{TARGET_MASS_KG}" friction="1.0 0.005 0.0001" condim="4"/></body>'
-        )
+        objects.append(_box_body_xml("target", ws.center_m, spec.target_half_size_m, TARGET_RGBA))
+        for i in range(spec.blocks):
+            # Parked off the table until reset places them, like the distractors.
+            objects.append(_box_body_xml(f"block_{i}", (2.0 + 0.2 * i, -2.0), OBJECT_HALF_SIZES_M["cube"], BLOCK_RGBA[i]))
+        if spec.goal_patch_half_m is not None:
+            # Visual only (contype = conaffinity = 0): nothing rests on it or grasps it.
+            px, py = spec.goal_patch_half_m
+            objects.append(
+                f'<geom name="goal_patch" type="box" size="{px} {py} {PATCH_THICKNESS_M / 2}" '
+                f'pos="{ws.center_m[0]} {ws.center_m[1]} {TABLE_TOP_Z_M + PATCH_THICKNESS_M / 2}" '
+                f'rgba="{" ".join(map(str, GOAL_PATCH_RGBA))}" contype="0" conaffinity="0"/>'
+            )
         for i in range(spec.num_distractors):
             # Alternate boxes and cylinders; their sizes and colours are set at every reset.
             kind = "box" if i % 2 == 0 else "cylinder"
@@ -233,6 +256,17 @@ def _scene_xml(spec: SceneSpec, marker_texture_path: str | None = None) -> str:
   <include file="franka_assets/actuator.xml"/>
 </mujoco>
 """
+
+
+def _box_body_xml(name: str, centre_xy_m, half_size_m, rgba) -> str:
+    """A free box body ``name`` (joint ``<name>_joint``, geom ``<name>_geom``) resting on the table."""
+    hx, hy, hz = half_size_m
+    return (
+        f'<body name="{name}" pos="{centre_xy_m[0]} {centre_xy_m[1]} {TABLE_TOP_Z_M + hz}">'
+        f'<freejoint name="{name}_joint"/>'
+        f'<geom name="{name}_geom" type="box" size="{hx} {hy} {hz}" rgba="{" ".join(map(str, rgba))}" '
+        f'mass="{TARGET_MASS_KG}" friction="1.0 0.005 0.0001" condim="4"/></body>'
+    )
 
 
 def set_box_size(
@@ -286,6 +320,10 @@ def build_model(spec: SceneSpec) -> mujoco.MjModel:
                 body.gravcomp = 1.0
         model = mj_spec.compile()
     _stiffen_arm_servos(model)
+    if spec.hideable_robot:
+        for g in range(model.ngeom):
+            if model.body(model.geom_bodyid[g]).name.startswith("panda0_") and model.geom_group[g] == 0:
+                model.geom_group[g] = ROBOT_HIDEABLE_GROUP
     return model
 
 
