@@ -17,10 +17,13 @@ from datasets_gen import options
 from datasets_gen.config import GenerationConfig, GenerationError
 from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import OBJECTS, ROTATIONS, PandaGraspConfig
+from lerobot_eam.envs.tasks import TASKS
 
 GENERATION_FLAGS = ("repo_id", "expert", "num_locations", "grasps_per_location", "seed", "video", "checkpoint_every")
 # The env fields a dataset is generated with; the other PandaGraspConfig fields keep their defaults.
 ENV_FLAGS = {
+    "task": cli("grasp: pick and lift the red object; stack | place | pyramid: pick-and-place tasks (docs/env.md)",
+                choices=TASKS),
     "object": cli("target shape", choices=OBJECTS),
     "object_height": cli("target height in metres (0.02-0.10) or 'random' (uniform 2-10 cm per episode); "
                          "default: the object's own 4 cm"),

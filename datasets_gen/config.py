@@ -11,7 +11,17 @@ from dataclasses import asdict, dataclass, field, replace
 
 from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import PandaGraspConfig
-from lerobot_eam.envs.features import GRASP_TARGET_FIELDS, GRASP_TARGET_KEY, TCP_DIM, TCP_FIELDS, image_key
+from lerobot_eam.envs.features import (
+    GRASP_TARGET_FIELDS,
+    GRASP_TARGET_KEY,
+    PLACE_TARGET_FIELDS,
+    PLACE_TARGET_KEY,
+    PRIMITIVE_INDEX_KEY,
+    TCP_DIM,
+    TCP_FIELDS,
+    image_key,
+)
+from lerobot_eam.envs.tasks import is_pick_place
 from lerobot_eam.velocity_labels import VELOCITY_LABEL_FEATURES
 
 # The names of the state and action vectors a dataset stores (the env's TCP layout).
@@ -89,6 +99,11 @@ class GenerationConfig:
     def __post_init__(self) -> None:
         if self.expert not in EXPERTS:
             raise GenerationError(f"--expert must be one of {EXPERTS}, got {self.expert!r}")
+        if self.expert == "velocity" and is_pick_place(self.env.task):
+            raise GenerationError(f"--expert velocity records grasps only: drop --task {self.env.task} or use --expert grasp")
+        if is_pick_place(self.env.task) and self.grasps_per_location != 1:
+            raise GenerationError(f"--grasps-per-location must be 1 for --task {self.env.task} (its expert is "
+                                  "deterministic given the scene): use --num-locations for more episodes")
         if self.expert == "velocity":
             self.env = replace(self.env, **VELOCITY_ENV)
         if self.num_locations < 1:
@@ -166,6 +181,10 @@ def dataset_features(env_cfg: PandaGraspConfig, video: bool, expert: str = "gras
     feats["action"] = {"dtype": "float32", "shape": (TCP_DIM,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.
     feats[GRASP_TARGET_KEY] = {"dtype": "float32", "shape": (len(GRASP_TARGET_FIELDS),), "names": list(GRASP_TARGET_FIELDS)}
+    if is_pick_place(env_cfg.task):
+        # The primitive's place (the TCP pose where the gripper opens) and the primitive's index.
+        feats[PLACE_TARGET_KEY] = {"dtype": "float32", "shape": (len(PLACE_TARGET_FIELDS),), "names": list(PLACE_TARGET_FIELDS)}
+        feats[PRIMITIVE_INDEX_KEY] = {"dtype": "int64", "shape": (1,), "names": None}
     if expert == "velocity":
         feats.update({k: {**v, "shape": tuple(v["shape"])} for k, v in VELOCITY_LABEL_FEATURES.items()})
     return feats

@@ -14,6 +14,7 @@ from pathlib import Path
 from datasets_gen import store
 from datasets_gen.config import LATE_DEFAULTS, GenerationConfig, dataset_features
 from lerobot_eam.envs.configuration import GENERATION_FILE, PandaGraspConfig
+from lerobot_eam.envs.tasks import is_pick_place
 
 
 def read_generation_record(root: Path) -> dict | None:
@@ -53,6 +54,11 @@ def recorded_keys(record: dict) -> set[tuple[int, int]]:
     return {(e["location"], e["grasp"]) for e in record["episodes"]}
 
 
+PICK_PLACE_CARD_LINE = (
+    "- `place_target`: [x, y, z, yaw] of the TCP where the expert opens the gripper, `primitive_index`: the frame's "
+    "primitive (one pick and one place); `grasp_target` is that primitive's pick, `observation.images.top_home` the "
+    "view at its start, arm hidden"
+)
 VELOCITY_CARD_LINE = (
     "- `velocity` [vx, vy, vz, wx, wy, wz] (m/s, rad/s: the TCP's motion to the next frame), `stop` (1 from the first "
     "frame within grasping distance of the grasp point), `object_position`, `ee_position` (m): labels, base frame"
@@ -65,14 +71,18 @@ def write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
     lines = [
         f"# {cfg.repo_id}",
         "",
-        "Scripted-expert grasp demonstrations recorded with `python -m datasets_gen` (lerobot-eam).",
-        "LeRobotDataset v3. Every episode is one successful pick (failed attempts are dropped).",
+        f"Scripted-expert {cfg.env.task} demonstrations recorded with `python -m datasets_gen` (lerobot-eam).",
+        "LeRobotDataset v3. Every episode is one successful "
+        + ("pick (failed attempts are dropped)." if not is_pick_place(cfg.env.task) else
+           "whole task, one pick and one place per primitive (failed attempts are dropped)."),
         "",
         f"- episodes: {record['num_episodes']}{shard} ({len(record['episodes'])} recorded, "
         f"{record['failed_attempts']} failed expert attempts dropped)",
+        f"- task: `{cfg.env.task}`",
         f"- expert: `{cfg.expert}`",
         f"- features: {', '.join(dataset_features(cfg.env, cfg.video, cfg.expert))}",
         "- `grasp_target`: [x, y, z, yaw] of the expert's grasp point (base frame, m, rad); a label, not an observation",
+        *([PICK_PLACE_CARD_LINE] if is_pick_place(cfg.env.task) else []),
         *([VELOCITY_CARD_LINE] if cfg.expert == "velocity" else []),
         "",
         "## Generation parameters",

@@ -28,11 +28,14 @@ from datasets_gen.config import (
     dataset_features,
     derive_seed,
 )
+from datasets_gen.pick_place import record_pick_place
 from datasets_gen.record import recorded_keys, write_card, write_record
 from datasets_gen.root import check_committed, check_record, repair_root, swap_paths
 from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.features import image_key
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+from lerobot_eam.envs.pick_place import PickPlaceEnv
+from lerobot_eam.envs.tasks import is_pick_place
 from lerobot_eam.expert import ScriptedGraspExpert, run_expert_episode
 from lerobot_eam.velocity_expert import VelocityExpert, velocity_labels
 from lerobot_eam.velocity_labels import EE_POSITION_KEY, OBJECT_POSITION_KEY, STOP_KEY, VELOCITY_KEY
@@ -72,7 +75,8 @@ def generate_slice(
     if not todo:
         return record
 
-    env = PandaGraspEnv(PandaGraspConfig.from_dict({**cfg.env.to_dict(), "terminate_on_success": False}))
+    env_cls = PickPlaceEnv if is_pick_place(cfg.env.task) else PandaGraspEnv
+    env = env_cls(PandaGraspConfig.from_dict({**cfg.env.to_dict(), "terminate_on_success": False}))
     bar = tqdm(total=stop - start, initial=len(record["episodes"]), desc=f"demos -> {cfg.repo_id}", unit="ep",
                disable=not progress)
     with DeferredSigint() as sigint:
@@ -180,6 +184,8 @@ def _append_episode(root: Path, cfg: GenerationConfig, record: dict, frames: lis
 
 def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: int, record: dict) -> tuple[list[dict], dict]:
     """Frames and record entry of one successful expert episode for (location, grasp); failed attempts are dropped."""
+    if is_pick_place(cfg.env.task):
+        return record_pick_place(env, cfg, loc, grasp_idx, record, MAX_ATTEMPTS_PER_EPISODE)
     location_seed = derive_seed(cfg.seed, loc)
     task = env.task
     velocity = cfg.expert == "velocity"
