@@ -266,7 +266,7 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
         "--repo-id", "--hub-dir", "--root", "--num-locations", "--grasps-per-location", "--object", "--rotation",
         "--region", "--distractors", "--image-size", "--fps", "--seed", "--video", "--wrist-camera", "--resume",
         "--checkpoint-every", "--no-progress", "--workers", "--shard", "--expert",
-        "--object-height", "--size-jitter", "--depth-camera", "--live-camera",
+        "--object-height", "--size-jitter", "--depth-camera", "--live-camera", "--task",
     }
     for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
         for f in fields(cls):
