@@ -19,7 +19,8 @@ from lerobot_eam.envs.configuration import (
     PandaGraspConfig,
     recorded_env_config,
 )
-from lerobot_eam.envs.features import GRASP_TARGET_KEY, TCP_DIM
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY, TCP_DIM
+from lerobot_eam.envs.schedule import PickPlaceSchedule
 from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalization
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
@@ -103,6 +104,17 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             chosen pixel by ``height_source``: ``"depth"`` (the mid height of the top seen there)
             or ``"learned"`` (an extra output channel, L1-trained with ``height_loss_weight``).
         overlay_dir, max_overlays: write an overlay PNG (input, map, decoded grasp) per decode.
+        pick_place: pick-and-place (a dataset with ``place_target``): a pick map as above and a place
+            map conditioned on the pick (:mod:`~lerobot_eam.policies.eam.place`: a second network's
+            query features in a ``place_crop_px`` window around the pick, turned over the angle bins
+            and correlated with its ``place_feature_dim`` key features), trained with the true pick
+            and weighted by ``place_loss_weight``; the place z is the depth at the place pixel plus
+            the pick's z plus ``place_clearance_m`` with ``use_depth``, else a learned channel.
+            ``select_action`` picks or places by the gripper state (holding: between
+            ``holding_gripper_min`` and ``holding_gripper_max``, 0 open .. 1 closed), plays the
+            expert's ``pick_place_schedule`` and stops after ``primitives`` primitives (None: read
+            from the dataset's ``primitive_index`` at training start, and saved)
+            (:mod:`~lerobot_eam.policies.eam.action_head`).
 
     At training start :meth:`validate_dataset` checks the settings shared with the env (workspace,
     camera yaw, fps, grasp height, image size) against the dataset's generation record.
@@ -143,6 +155,16 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     fps: int = PandaGraspConfig.fps
     overlay_dir: str | None = None
     max_overlays: int = 100
+
+    pick_place: bool = False
+    place_crop_px: int = 17
+    place_feature_dim: int = 4
+    place_loss_weight: float = 1.0
+    place_clearance_m: float = 0.003
+    pick_place_schedule: PickPlaceSchedule = field(default_factory=PickPlaceSchedule)
+    primitives: int | None = None
+    holding_gripper_min: float = 0.15
+    holding_gripper_max: float = 0.95
 
     # Thesis 8.1: Adam, lr 1e-3, weight decay 1e-7.
     optimizer_lr: float = 1e-3
@@ -215,6 +237,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             raise ValueError(f"policy.depth must be >= 1, got {self.depth}")
         if self.n_obs_steps != 1:
             raise ValueError(f"EAM predicts from a single image: n_obs_steps must be 1, got {self.n_obs_steps}")
+        if self.pick_place:
+            from .place import check_pick_place_values
+
+            check_pick_place_values(self)
 
     # -- LeRobot contract ----------------------------------------------------------------------
     @property
@@ -287,6 +313,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         """
         root = Path(dataset_meta.root)
         name = getattr(dataset_meta, "repo_id", None) or root.name
+        self._check_task(dataset_meta, name)
         # (this config's side, its value, the dataset's side, its value, the flag that fixes it)
         found: list[tuple[str, object, str, object, str | None]] = []
         if int(dataset_meta.fps) != self.fps:
@@ -330,6 +357,21 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             + "\n".join(lines)
             + f"\n{fix}"
         )
+
+    def _check_task(self, dataset_meta, name: str) -> None:
+        # A place dataset's `action` is no grasp label, and a grasp dataset has no place: refuse both.
+        is_place = PLACE_TARGET_KEY in (getattr(dataset_meta, "features", None) or {})
+        if self.pick_place and not is_place:
+            raise ValueError(
+                f"policy.pick_place=true trains a pick and a place map, but dataset {name} is a grasp dataset (no "
+                f"{PLACE_TARGET_KEY!r} feature): train it with --policy.pick_place=false (configs/train_eam_c8.json), "
+                "or generate a pick-and-place dataset with `python -m datasets_gen --task stack|place|pyramid`"
+            )
+        if is_place and not self.pick_place:
+            raise ValueError(
+                f"dataset {name} is a pick-and-place dataset (it has {PLACE_TARGET_KEY!r}), but policy.pick_place=false "
+                "trains a single grasp: train with --policy.pick_place=true (configs/train_eam_c8_pick_place.json)"
+            )
 
     def _check_depth_stats(self, dataset_meta) -> None:
         # The statistics LeRobot rescales to the unit its dataset returns depth in: refuse millimetres

@@ -163,6 +163,12 @@ def decode_grasp(
     return xy, yaw
 
 
+def yaw_error_rad(yaw_rad: torch.Tensor, label_rad: torch.Tensor, period_rad: float = math.pi) -> torch.Tensor:
+    """|yaw - label| reduced mod the grasp symmetry ``period_rad`` into [0, period / 2], radians."""
+    d = torch.remainder(yaw_rad - label_rad, period_rad)
+    return torch.minimum(d, period_rad - d)
+
+
 def peak_cells(maps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The argmax cell of each map over (channel, pixel): (B, C, H, W) -> ``(channels, rows, cols)``, each (B,) long.
 

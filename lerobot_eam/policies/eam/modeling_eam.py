@@ -17,8 +17,18 @@ from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.policies.images import metre_depth, unit_float_images
 
 from .configuration_eam import DEPTH_UNIT_HINT, MAX_DEPTH_M, EAMConfig
-from .decode import LEARNED_HEIGHT_UNIT_M, angle_scores, decode_grasp, decode_height, decode_map, peak_cells
+from .decode import (
+    LEARNED_HEIGHT_UNIT_M,
+    angle_scores,
+    decode_grasp,
+    decode_height,
+    decode_map,
+    peak_cells,
+    yaw_error_rad,
+)
 from .maps import DEFAULT_SIGMA_PX, angle_weights, eam_loss, height_loss, make_orientation_targets, make_target_maps
+from .overlays import write_overlays
+from .pick_place import PickPlaceMixin
 
 logger = logging.getLogger(__name__)
 
@@ -46,13 +56,10 @@ def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = No
     return math.log(p / (1 - p))
 
 
-def yaw_error_rad(yaw_rad: Tensor, label_rad: Tensor, period_rad: float = math.pi) -> Tensor:
-    """|yaw - label| reduced mod the grasp symmetry ``period_rad`` into [0, period / 2], radians."""
-    d = torch.remainder(yaw_rad - label_rad, period_rad)
-    return torch.minimum(d, period_rad - d)
+__all__ = ["EAMPolicy", "prior_logit", "yaw_error_rad"]
 
 
-class EAMPolicy(PreTrainedPolicy):
+class EAMPolicy(PickPlaceMixin, PreTrainedPolicy):
     """Predicts *where* and *how* to grasp: a map aligned with the top image, decoded to (x, y, yaw).
 
     ``forward`` trains the map against the thesis' target map built from the grasp label (times
@@ -60,7 +67,9 @@ class EAMPolicy(PreTrainedPolicy):
     map (once per episode by default) and emits the expert's hover / descend / close / lift
     schedule to that grasp as absolute 5-D TCP actions, the decoded yaw in every one. With
     ``use_depth`` the depth image is a 4th input channel and the grasp z is decoded at the chosen
-    pixel (``height_source``); without it z is the fixed ``grasp_height_m``.
+    pixel (``height_source``); without it z is the fixed ``grasp_height_m``. With ``pick_place``
+    a second network gives the pick-conditioned place map and the action head picks or places by
+    the gripper state (:mod:`.pick_place`).
 
     Example:
         lerobot-train --policy.type=eam --policy.backbone=C8 --dataset.repo_id=me/rect75 \\
@@ -93,11 +102,12 @@ class EAMPolicy(PreTrainedPolicy):
         # The eval-time plain-conv copy of the backbone, in a dict so that nn.Module does not
         # register it: it must never enter state_dict() / parameters() (save_pretrained would write
         # it and from_pretrained refuse the file). Keyed by a fingerprint of the weights.
-        self._export_cache: dict[tuple, nn.Module] = {}
+        self._export_cache: dict[int, tuple[tuple, nn.Module]] = {}
         self._overlays_written = 0
         # Decode errors of the latest training batches: LeRobot saves a checkpoint at the last step
         # (and every save_freq), and that is where a training that learnt no peak is reported.
         self._recent_decode_errors_mm: deque[float] = deque(maxlen=NO_PEAK_WINDOW_BATCHES)
+        self._init_pick_place(dataset_meta)
         self.reset()
 
     @property
@@ -152,25 +162,33 @@ class EAMPolicy(PreTrainedPolicy):
         self._step = 0
         self._grasp: Tensor | None = None  # (B, 4) [x, y, z, yaw], base frame, m and rad
         self.last_map: Tensor | None = None
+        self.last_place_map: Tensor | None = None
+        self._actor = self._new_actor()  # pick_place: the per-episode pick / place state
 
     def train(self, mode: bool = True):
         self._export_cache.clear()  # weights will change: rebuild the plain-conv copy when next needed
         return super().train(mode)
 
     def exported_backbone(self) -> nn.Module:
-        """The backbone as plain convs (what eval runs), rebuilt whenever a weight or buffer changed.
+        """The backbone as plain convs (what eval runs), rebuilt whenever a weight or buffer changed."""
+        return self._exported(self.backbone)
+
+    def _exported(self, net: nn.Module) -> nn.Module:
+        """``net.export()`` in eval mode, cached per network until one of its weights or buffers changes.
 
         The fingerprint covers in-place updates (optimizer steps, ``load_state_dict``: the tensors'
         version counters) and ``.to()`` (storage, device, dtype), so the copy never goes stale.
         """
-        tensors = [*self.backbone.parameters(), *self.backbone.buffers()]
+        tensors = [*net.parameters(), *net.buffers()]
         key = tuple((t.data_ptr(), t._version, t.device, t.dtype) for t in tensors)
-        if key not in self._export_cache:
-            self._export_cache.clear()
-            self._export_cache[key] = self.backbone.export().eval()
-        return self._export_cache[key]
+        cached = self._export_cache.get(id(net))
+        if cached is None or cached[0] != key:
+            cached = self._export_cache[id(net)] = (key, net.export().eval())
+        return cached[1]
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        if self.config.pick_place:
+            return self.forward_pick_place(batch)
         key = self.config.label_key
         if key not in batch:
             raise KeyError(
@@ -206,7 +224,7 @@ class EAMPolicy(PreTrainedPolicy):
             self._recent_decode_errors_mm.append(decode_error_mm)
         info = {"decode_error_mm": decode_error_mm, "within_1cm": float((err < 0.01).float().mean())}
         if cfg.predict_yaw:
-            info["yaw_error_deg"] = float(yaw_error_rad(grasp[:, 3], label[..., 3], cfg.grasp_yaw_period_rad).mean().rad2deg())
+            info["yaw_error_deg"] = float(self._yaw_error(grasp[:, 3], label[..., 3]).mean().rad2deg())
         if cfg.use_depth and bool(has_height.any()):
             info["height_error_mm"] = float((grasp[:, 2] - label[..., 2]).abs()[has_height].mean() * 1000)
         return loss, info
@@ -227,6 +245,14 @@ class EAMPolicy(PreTrainedPolicy):
         give another grasp point. ``depth_m`` (``use_depth`` only, required then): heights above the
         table top, metres, the image's size; a depth map in millimetres is rejected.
         """
+        net = self.backbone if self.training else self.exported_backbone()
+        out = net(self._network_input(images, depth_m))
+        if self.learns_height:
+            return out[:, :-1], out[:, -1:]
+        return out, None
+
+    def _network_input(self, images: Tensor, depth_m: Tensor | None) -> Tensor:
+        """The checked (B, 3 (+1 depth), H, W) input of the networks (see :meth:`predict_outputs`)."""
         images = unit_float_images(images, self.config.image_key)
         if images.ndim == 3:
             images = images.unsqueeze(0)
@@ -245,11 +271,7 @@ class EAMPolicy(PreTrainedPolicy):
             images = torch.cat([images, depth_m.to(images) / DEPTH_INPUT_UNIT_M], dim=1)
         elif depth_m is not None:
             raise ValueError("this policy was trained without depth (use_depth=false): pass no depth image")
-        net = self.backbone if self.training else self.exported_backbone()
-        out = net(images)
-        if self.learns_height:
-            return out[:, :-1], out[:, -1:]
-        return out, None
+        return images
 
     def _checked_depth(self, depth_m: Tensor | None, images: Tensor) -> Tensor:
         key = self.config.depth_key
@@ -288,7 +310,7 @@ class EAMPolicy(PreTrainedPolicy):
         self.last_map = logits
         grasp = self._decode_pose(logits, depth, height)
         if self.config.overlay_dir:
-            self._write_overlays(images, logits, grasp)
+            self._overlays_written = write_overlays(self.config, self.workspace, images, logits, grasp, self._overlays_written)
         return grasp.to(torch.float32)
 
     def _decode_pose(self, logits: Tensor, depth_m: Tensor | None, height: Tensor | None) -> Tensor:
@@ -301,6 +323,9 @@ class EAMPolicy(PreTrainedPolicy):
         else:
             z = torch.full_like(grasp[:, 0], self.config.grasp_height_m)
         return torch.cat([grasp[:, :2], z[:, None], grasp[:, 2:]], dim=1)
+
+    def _yaw_error(self, yaw_rad: Tensor, label_rad: Tensor) -> Tensor:
+        return yaw_error_rad(yaw_rad, label_rad, self.config.grasp_yaw_period_rad)
 
     def _decode_logits(self, logits: Tensor) -> Tensor:
         cfg = self.config
@@ -315,13 +340,17 @@ class EAMPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The remaining schedule from the current step: (B, T_remaining, 5)."""
+        """The remaining schedule from the current step: (B, T_remaining, 5); with ``pick_place`` the next action (B, 1, 5)."""
+        if self.config.pick_place:
+            return self._pick_place_action(batch, advance=False)[:, None]
         grasp = self._episode_grasp(batch)
         steps = range(self._step, max(self.schedule.total_steps, self._step + 1))
         return torch.stack([self._actions_at(t, grasp) for t in steps], dim=1)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        if self.config.pick_place:
+            return self._pick_place_action(batch, advance=True)
         grasp = self._episode_grasp(batch)
         action = self._actions_at(self._step, grasp)
         self._step += 1
@@ -363,26 +392,3 @@ class EAMPolicy(PreTrainedPolicy):
         for xyz_yaw in grasp.cpu().numpy().astype(np.float32):
             out.append(schedule_action(self.schedule, step, xyz_yaw))
         return torch.from_numpy(np.stack(out)).to(grasp.device)
-
-    def _write_overlays(self, images: Tensor, logits: Tensor, grasp: Tensor) -> None:
-        from lerobot_eam.viz import save_map_overlay
-
-        out = Path(self.config.overlay_dir)
-        for b in range(images.shape[0]):
-            if self._overlays_written >= self.config.max_overlays:
-                return
-            stem = out / f"overlay_{self._overlays_written:04d}"
-            decoded = tuple(float(v) for v in grasp[b, :2])
-            yaw = float(grasp[b, 3]) if self.config.predict_yaw else None
-            save_map_overlay(stem.with_suffix(".png"), images[b].cpu(), logits[b].cpu(), self.workspace,
-                             decoded_xy=decoded, decoded_yaw_rad=yaw)
-            # The raw arrays, so a report can redraw the overlay with the true object from the env's log.
-            np.savez_compressed(
-                stem.with_suffix(".npz"),
-                image=images[b].cpu().numpy().astype(np.float16),
-                map=logits[b].cpu().numpy().astype(np.float32),
-                decoded_xy=np.asarray(decoded, dtype=np.float64),
-                decoded_z_m=np.float64(grasp[b, 2]),
-                **({} if yaw is None else {"decoded_yaw_rad": np.float64(yaw)}),
-            )
-            self._overlays_written += 1

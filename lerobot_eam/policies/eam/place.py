@@ -1,0 +1,150 @@
+"""The pick-conditioned place map of EAM pick-and-place (Transporter / Equivariant Transporter style).
+
+Frames and units: maps and feature maps are ``(B, C, H, W)`` over the workspace grid (row 0 at the
+top, integer = pixel centre, as :mod:`lerobot_eam.workspace`); angles are *map angles*, radians,
+counter-clockwise as displayed, 0 along image up (:meth:`Workspace.yaw_to_map_angle`); the place
+map has the pick map's ``K`` bins, bin ``b`` at the map angle ``phi_b = b * pi / K``.
+
+The place network (:func:`make_place_backbone`, a second UNet of the pick backbone's kind) maps the
+primitive's top image to ``2 * D`` scalar feature channels, *key* and *query*, and without depth one
+more, the learned place height. The query features around the pick pixel ``p`` form the held
+object's kernel: bin ``b``'s kernel is what the gripper carries when it is turned to ``phi_b``,
+
+    kernel_b(u) = query(p + R(phi_pick - phi_b) u),     u in a ``crop x crop`` pixel window,
+
+(the pick point's neighbourhood turned by the gripper's rotation from the pick angle to ``phi_b``;
+bilinear sampling, :func:`pick_kernels`), averaged with its half turn, since a parallel-jaw pick
+angle is only defined mod pi (the held objects are symmetric under a half turn). The place logits are the key features correlated with
+each kernel, ``logit[b, x] = sum_u key(x + u) . kernel_b(u) / sqrt(D crop^2)`` (:func:`correlate`): bin
+``b``'s map scores where the carried object fits when held at ``phi_b``. They are an orientation map
+like the pick map and decode through the same decoder (:mod:`.decode`).
+
+Equivariance: with a C_n / D_n backbone the features are invariant scalar fields (group-pooled), so a
+scene turned by a grid element ``g`` (with the pick turned alike) gives key, query and kernels turned
+by ``g``, and the place map transforms exactly like the pick map
+(:func:`~lerobot_eam.backbones.orientation.transform_angle_map`: pixels moved, bins shifted by
+``K / 2`` per quarter turn, negated by a mirror), up to float rounding of the sampling positions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from lerobot_eam.backbones import EAMBackbone, GroupPool, make_backbone
+from lerobot_eam.workspace import Workspace
+
+
+def make_place_backbone(name: str, in_channels: int, feature_dim: int, height_channel: bool, **kwargs) -> EAMBackbone:
+    """The place network: a UNet like the pick backbone whose head gives ``2 * feature_dim`` (+1) scalar maps.
+
+    Channels ``[0, D)`` are the key, ``[D, 2D)`` the query features, and with ``height_channel`` the
+    last one the learned place height in :data:`~lerobot_eam.policies.eam.decode.LEARNED_HEIGHT_UNIT_M`.
+    A G-CNN's head pools the group axis first (invariant scalars: they turn with the scene like an
+    image). ``kwargs`` are :func:`~lerobot_eam.backbones.make_backbone`'s (no ``num_angles``).
+    """
+    net = make_backbone(name, in_channels=in_channels, num_angles=None, **kwargs)
+    out = 2 * feature_dim + int(height_channel)
+    conv = nn.Conv2d(net.widths[0], out, kernel_size=1)
+    net.head = conv if net.group is None else nn.Sequential(GroupPool(net.group, "max"), conv)
+    return net
+
+
+def pick_pixels(workspace: Workspace, pick_xy_yaw: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Picks (B, >= 3) [x, y, ..., yaw] (base frame, m, rad; yaw last) -> continuous (rows, cols) px and map angles, rad.
+
+    Each output is (B,) float64 on the picks' device; points just outside the workspace are not
+    clamped (the kernel samples zeros beyond the border, as the padding does).
+    """
+    p = pick_xy_yaw.detach().double().cpu().numpy()
+    rows, cols = workspace.world_to_pixel(np.clip(p[:, 0], workspace.x_min_m, workspace.x_max_m),
+                                          np.clip(p[:, 1], workspace.y_min_m, workspace.y_max_m))
+    phi = workspace.yaw_to_map_angle(p[:, -1])
+    dev = pick_xy_yaw.device
+    return (torch.as_tensor(np.asarray(rows), device=dev), torch.as_tensor(np.asarray(cols), device=dev),
+            torch.as_tensor(np.asarray(phi), device=dev))
+
+
+def pick_kernels(query: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, num_angles: int, crop: int) -> Tensor:
+    """The held object's kernels: (B, D, H, W) query features -> (B, K, D, crop, crop) (module docstring).
+
+    ``rows`` / ``cols`` (B,): the pick point, continuous pixels; ``pick_angle`` (B,): its map angle,
+    rad. Bin ``b``'s kernel samples ``query`` bilinearly at ``p + R(pick_angle - b pi / K) u`` for the
+    integer offsets ``u`` of a ``crop x crop`` window centred on ``p`` (``crop`` odd), zeros outside
+    the image, averaged with its half turn (``u -> -u``): the pick angle is defined mod pi.
+    """
+    if crop < 1 or crop % 2 == 0:
+        raise ValueError(f"the place crop must be an odd number of pixels, got {crop!r}")
+    b, d, h, w = query.shape
+    dt = torch.float64
+    half = crop // 2
+    off = torch.arange(-half, half + 1, dtype=dt, device=query.device)
+    dr, dc = torch.meshgrid(off, off, indexing="ij")  # (crop, crop) row and column offsets, px
+    bins = torch.arange(num_angles, dtype=dt, device=query.device) * (math.pi / num_angles)
+    alpha = pick_angle.to(query.device, dt)[:, None] - bins[None]  # (B, K): the gripper's turn, CCW as displayed
+    c, s = torch.cos(alpha)[..., None, None], torch.sin(alpha)[..., None, None]
+    # A CCW turn by alpha as displayed (x right = col, y up = -row): row' = c dr - s dc, col' = s dr + c dc.
+    r = rows.to(query.device, dt)[:, None, None, None] + c * dr - s * dc
+    q = cols.to(query.device, dt)[:, None, None, None] + s * dr + c * dc
+    # grid_sample's normalised coordinates (align_corners=False): pixel centre i -> (2 i + 1) / n - 1.
+    grid = torch.stack([(2 * q + 1) / w - 1, (2 * r + 1) / h - 1], dim=-1)  # (B, K, crop, crop, 2) as (x, y)
+    grid = grid.reshape(b, num_angles * crop, crop, 2).to(query.dtype)
+    k = F.grid_sample(query, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (B, D, K*crop, crop)
+    k = k.reshape(b, d, num_angles, crop, crop).transpose(1, 2)
+    # A parallel-jaw pick angle is only defined mod pi, and turning it by pi turns the window by pi:
+    # the mean of the window and its half turn (u -> -u, both axes flipped) is the same for either.
+    return (k + k.flip(-2, -1)) / 2
+
+
+def correlate(key: Tensor, kernels: Tensor) -> Tensor:
+    """Place logits: (B, D, H, W) key features and (B, K, D, c, c) kernels -> (B, K, H, W).
+
+    ``out[b, k, x] = sum_u key[b, :, x + u] . kernels[b, k, :, u] / sqrt(D c^2)`` (cross-correlation,
+    zero padding, per sample). The scale is scaled dot-product attention's: the initial logits are
+    O(1) whatever the crop and feature sizes. (Dividing by ``D c^2``, a mean, starts them so flat that
+    on a synthetic scene 15 Adam steps lowered the place loss 9.4 -> 8.3 instead of 11.4 -> 4.0.)
+    """
+    b, d, h, w = key.shape
+    _, k, _, c, _ = kernels.shape
+    out = F.conv2d(key.reshape(1, b * d, h, w), kernels.reshape(b * k, d, c, c), padding=c // 2, groups=b)
+    return out.reshape(b, k, h, w) / math.sqrt(d * c * c)
+
+
+def place_outputs(features: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, num_angles: int, crop: int,
+                  feature_dim: int) -> tuple[Tensor, Tensor | None]:
+    """The place network's output (B, 2D (+1), H, W) and the picks -> place logits (B, K, H, W) and height (B, 1, H, W) or None."""
+    key, query = features[:, :feature_dim], features[:, feature_dim : 2 * feature_dim]
+    height = features[:, 2 * feature_dim :] if features.shape[1] > 2 * feature_dim else None
+    return correlate(key, pick_kernels(query, rows, cols, pick_angle, num_angles, crop)), height
+
+
+def place_height_from_depth(surface_m: Tensor, pick_z_m: Tensor, clearance_m: float) -> Tensor:
+    """Release height (TCP z above the table top, m) for a held object onto a surface ``surface_m`` high.
+
+    The object was picked standing on the table, so the TCP holds it ``pick_z_m`` above its bottom;
+    released at ``surface + pick_z + clearance`` its bottom is ``clearance`` above the surface (the top
+    the depth image shows at the place pixel: the table, a target patch, or the cube to stack on).
+    """
+    return surface_m + pick_z_m + clearance_m
+
+
+def check_pick_place_values(cfg) -> None:
+    """Refuse ``EAMConfig`` pick-and-place settings that cannot work, naming the flag (``pick_place=true`` only)."""
+    if not cfg.predict_yaw:
+        raise ValueError("policy.pick_place=true places at a decoded yaw: it needs --policy.predict_yaw=true")
+    if cfg.replan != "once":
+        raise ValueError("policy.pick_place=true re-plans at every pick and place by itself: leave --policy.replan=once")
+    if not (isinstance(cfg.place_crop_px, int) and cfg.place_crop_px >= 3 and cfg.place_crop_px % 2):
+        raise ValueError(f"policy.place_crop_px must be an odd number of pixels >= 3 (e.g. 17), got {cfg.place_crop_px!r}")
+    if not (isinstance(cfg.place_feature_dim, int) and cfg.place_feature_dim >= 1):
+        raise ValueError(f"policy.place_feature_dim must be an int >= 1, got {cfg.place_feature_dim!r}")
+    for name in ("place_loss_weight", "place_clearance_m"):
+        if not (math.isfinite(getattr(cfg, name)) and getattr(cfg, name) >= 0):
+            raise ValueError(f"policy.{name} must be finite and >= 0, got {getattr(cfg, name)!r}")
+    if not 0 < cfg.holding_gripper_min < cfg.holding_gripper_max <= 1:
+        raise ValueError("policy.holding_gripper_min / _max must satisfy 0 < min < max <= 1 (gripper 0 open .. 1 "
+                         f"closed), got {cfg.holding_gripper_min!r}, {cfg.holding_gripper_max!r}")
