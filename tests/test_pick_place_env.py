@@ -90,7 +90,7 @@ EXPERT_SCENES = 20
 @pytest.mark.parametrize("task", [
     "stack",
     pytest.param("place", marks=pytest.mark.xfail(reason="the held rectangle creeps in the fingers while the wrist "
-                                                        "turns: 6 of 10 scenes", strict=False)),
+                                                        "turns: 10 of 20 scenes", strict=False)),
     pytest.param("pyramid", marks=pytest.mark.xfail(reason="18 of 20 scenes: below the 95 % target", strict=False)),
 ])
 def test_each_tasks_expert_succeeds_on_95_percent_of_seeded_scenes(task):
