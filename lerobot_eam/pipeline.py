@@ -56,8 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         datasets=[DatasetSpec(name=name, num_locations=args.num_locations, seed=args.seed,
                               env=PandaGraspConfig(object=args.object, rotation=args.rotation, live_camera=False))],
         models=[ModelSpec(name=bb, label=f"EAM {bb}", policy="eam", args={"backbone": bb}, steps=args.steps,
-                              batch_size=args.batch_size, num_workers=0)
-                for bb in args.backbones],
+                          batch_size=args.batch_size, num_workers=0) for bb in args.backbones],
         tests=[TestSpec(name="eval")], replicates=1, eval_episodes=args.eval_episodes,
     )
     command = shlex.join(["python", "-m", "lerobot_eam.pipeline", *argv])
