@@ -78,10 +78,11 @@ def transformed_pick(ws, pick, group, g):
 
 @pytest.mark.parametrize("backbone", ["C4", "C8", "D4"])
 def test_pick_and_place_maps_are_exactly_equivariant_at_90_deg(backbone):
-    policy = pick_place_policy(backbone=backbone, head_init="default").eval()
+    n = 16  # the property does not depend on the size
+    policy = pick_place_policy(size=n, backbone=backbone, head_init="default", place_crop_px=7).eval()
     group, ws = from_name(backbone), policy.workspace
     torch.manual_seed(1)
-    images = torch.rand(2, 3, SIZE, SIZE)
+    images = torch.rand(2, 3, n, n)
     picks = torch.tensor([[0.41, 0.07, 0.02, 0.3], [0.58, -0.12, 0.02, -1.1]])
     with torch.no_grad():
         pick_map = policy.predict_map(images)
@@ -236,7 +237,7 @@ def test_training_reduces_the_place_loss_with_labels_read_by_frame_index(tmp_pat
     images, picks, places = synthetic_scenes(4)
     write_dataset(tmp_path, picks, places, np.zeros(4, dtype=np.int64))
     torch.manual_seed(0)
-    policy = EAMPolicy(make_config(pick_place=True), dataset_meta=meta(tmp_path, PLACE_FEATURES))
+    policy = EAMPolicy(make_config(pick_place=True, base_width=8), dataset_meta=meta(tmp_path, PLACE_FEATURES))
     assert policy.config.primitives == 1  # read from primitive_index, saved with the config
     batch = {IMG: images, "observation.state": torch.zeros(4, 5), "index": torch.arange(4)}
     opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
