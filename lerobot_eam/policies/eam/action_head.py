@@ -98,7 +98,7 @@ class PickPlaceActor:
         s = self.schedule
         finished = self._all_done()
         self.step = torch.where(finished, self.step, self.step + 1)
-        ended = self.step >= s.primitive_steps
+        ended = (self.step >= s.primitive_steps) & ~finished
         self.done = self.done + ended.long()
         over = self._all_done()
         # Past the last primitive the step stays at the end: pick_place_action holds the retreat pose.
