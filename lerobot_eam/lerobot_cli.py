@@ -263,6 +263,22 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
         "stopping_accuracy": stopping_accuracy(episodes) if thesis else None,
         "pc_success_lerobot": info.get("pc_success"),
         "lerobot_eval_s": info.get("eval_s"),
+        **pick_place_metrics(episodes),
+    }
+
+
+def pick_place_metrics(episodes: list[dict]) -> dict:
+    """Per-step rates of pick-and-place episodes (logs with a pick-and-place ``task``), percent of the
+    task's primitives: ``picks_lifted_pct`` (picks lifted, at most one a primitive) and
+    ``places_ok_pct`` (the most goal slots filled at once); ``{}`` for grasp episodes."""
+    from lerobot_eam.envs.tasks import PRIMITIVES
+
+    if not episodes or not all(r.get("task") in PRIMITIVES for r in episodes):
+        return {}
+    per = [PRIMITIVES[r["task"]] for r in episodes]
+    return {
+        "picks_lifted_pct": 100.0 * float(np.mean([min(r["picks_lifted"], k) / k for r, k in zip(episodes, per, strict=True)])),
+        "places_ok_pct": 100.0 * float(np.mean([r["max_places_ok"] / k for r, k in zip(episodes, per, strict=True)])),
     }
 
 
@@ -314,6 +330,7 @@ __all__ = [
     "evaluated_episodes",
     "lerobot_bin",
     "log_package_to",
+    "pick_place_metrics",
     "run_logged",
     "seeded_episodes",
     "train_command",

@@ -195,3 +195,17 @@ def test_eval_metrics_report_the_yaw_errors_per_episode_and_their_medians(tmp_pa
     m = eval_metrics(tmp_path, episodes)
     assert m["yaw_error_deg"] == [4.0, 30.0, 6.0, None] and m["cmd_yaw_error_deg"] == [1.0, 2.0, 9.0, None]
     assert (m["median_yaw_error_deg"], m["median_cmd_yaw_error_deg"]) == (6.0, 2.0)
+
+
+def test_pick_place_rates_count_each_primitive_once_and_grasp_logs_have_none():
+    from lerobot_eam.lerobot_cli import pick_place_metrics
+
+    pyramid = [  # 3 primitives: all lifted, 2 of 3 slots filled at best; a re-pick after a drop counts once
+        {"task": "pyramid", "picks_lifted": 4, "max_places_ok": 2},
+        {"task": "pyramid", "picks_lifted": 1, "max_places_ok": 0},
+    ]
+    rates = pick_place_metrics(pyramid)
+    assert rates["picks_lifted_pct"] == pytest.approx(100 * (1 + 1 / 3) / 2)
+    assert rates["places_ok_pct"] == pytest.approx(100 * (2 / 3 + 0) / 2)
+    assert pick_place_metrics([{"task": "grasp", "is_success": True}]) == {}
+    assert pick_place_metrics([{"is_success": True}]) == {}  # logs from before tasks existed

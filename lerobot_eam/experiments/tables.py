@@ -13,8 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_eam.envs.tasks import is_pick_place
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.specs import METRICS
+from lerobot_eam.experiments.table_notes import REUSED_NOTE, YAW_METRIC_NOTE, YAW_NOTE
 from lerobot_eam.lerobot_cli import EPISODE_LOG, env_fields, seeded_episodes
 
 logger = logging.getLogger(__name__)
@@ -33,25 +35,7 @@ METRIC_LABELS = {
     "cmd_height_err_mm": "commanded height error mm (median)",
 }
 THESIS_REPLICATES = 4  # thesis 8.1 / ch. 6: four instances of each model
-REUSED_NOTE = (
-    "\\* at least one replicate's checkpoint came from the shared cache (trained by an earlier invocation or "
-    "another experiment with the same dataset and training config); its training time is the one recorded "
-    "when it was trained (the run JSONs hold the machine and thread count of each training)."
-)
-YAW_NOTE = (
-    "Rows without yaw errors come from evaluations that predate the yaw condition of is_reached / is_aimed: "
-    "EAM predicted (x, y) only and "
-    "grasped with a fixed yaw of 0 (gripper fingers closing across the vertical rectangle's short side). A rotated "
-    "rectangle could therefore be *reached* (the thesis' metric: TCP inside the grasp region when the gripper "
-    "closes) and still not be lifted: under rotation, is_success measures that fixed-yaw limitation, not the "
-    "accuracy of the map."
-)
-YAW_METRIC_NOTE = (
-    "is_reached and is_aimed also require the grasp yaw (the TCP's, resp. the commanded one) within the env's "
-    "`yaw_tolerance_deg` of the object's, modulo its grasp symmetry (a half turn for the rectangle, a quarter "
-    "turn for the cube): a fixed-yaw policy on rotated objects is reached / aimed only where the rotation is "
-    "within the tolerance. Yaw errors: median over a replicate's episodes, then summarized over replicates."
-)
+
 
 
 # ---------------------------------------------------------------------------------------------
@@ -122,6 +106,8 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
                     "dataset": d.name, "model": m.name, "test": t.name,
                     "is_reached": summarize(e["is_reached_pct"] for e in evals),
                     "is_success": summarize(e["is_success_pct"] for e in evals),
+                    "picks_lifted": summarize(e.get("picks_lifted_pct") for e in evals),
+                    "places_ok": summarize(e.get("places_ok_pct") for e in evals),
                     # Logged since the metric exists; older evaluations show a dash.
                     "is_aimed": summarize(e.get("is_aimed_pct") for e in evals),
                     "grasp_err_mm": summarize(e["median_grasp_error_mm"] if "median_grasp_error_mm" in e else grasp_error_mm(e)
@@ -200,7 +186,9 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         "std over replicates [min, max]; a single replicate shows its value only.",
         "",
     ]
-    if rows:
+    if rows and any(is_pick_place(d.env.task) for d in cfg.datasets):
+        lines += _pick_place_table(cfg, rows)
+    elif rows:
         show_train = any(r["train_s"]["n"] for r in rows)
         has_thesis = any(r["thesis_is_reached"] is not None or r["thesis_is_success"] is not None for r in rows)
         header = ["training data", "model", "test", METRIC_LABELS["is_reached"]]
@@ -226,8 +214,6 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         header += [METRIC_LABELS["latency_ms"]] if show_latency else []
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in rows:
-            eps = sorted(set(r["episodes"]))
-            reps_cell = f"{len(r['episodes'])}/{reps} x {eps[0] if len(eps) == 1 else eps}" if r["episodes"] else f"0/{reps}"
             cells = [d_(r["dataset"]), m_(r["model"]), t_(r["test"]), fmt_stat(r["is_reached"])]
             if has_thesis:
                 ref = r["thesis_is_reached"]
@@ -239,9 +225,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
             cells += [fmt_stat(r["grasp_err_mm"])] if show_err else []
             cells += [fmt_stat(r["yaw_err_deg"]), fmt_stat(r["cmd_yaw_err_deg"])] if show_yaw else []
             cells += [fmt_stat(r["height_err_mm"]), fmt_stat(r["cmd_height_err_mm"])] if show_height else []
-            cells.append(reps_cell)
-            if show_train:
-                cells.append(fmt_stat(r["train_s"], 0) + (" *" if r["train_reused"] else ""))
+            cells += [_reps_cell(r, reps)] + ([_train_cell(r)] if show_train else [])
             cells += [fmt_stat(r["latency_ms"], 2)] if show_latency else []
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
@@ -309,6 +293,29 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
         lines += ["", "Notes:", ""] + [f"- {n}" for n in notes]
     lines.append("")
     return "\n".join(lines)
+
+
+def _reps_cell(row: dict, replicates: int) -> str:
+    eps = sorted(set(row["episodes"]))
+    return f"{len(row['episodes'])}/{replicates} x {eps[0] if len(eps) == 1 else eps}" if eps else f"0/{replicates}"
+
+
+def _train_cell(row: dict) -> str:
+    return fmt_stat(row["train_s"], 0) + (" *" if row["train_reused"] else "")
+
+
+def _pick_place_table(cfg: ExperimentConfig, rows: list[dict]) -> list[str]:
+    """The table of a pick-and-place experiment: whole-task success and the per-step rates."""
+    header = ["training data", "model", "test", "is_success % (whole task, judged after the last release)",
+              "picks lifted % (of the task's picks)", "places within tolerance % (of the task's places)",
+              "replicates x episodes", "train s / run"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in (r for r in rows if r["episodes"]):  # the cells this experiment runs (a subset of the cross product)
+        cells = [cfg.dataset(r["dataset"]).display, cfg.model(r["model"]).display, cfg.test(r["test"]).display,
+                 *(fmt_stat(r[k]) for k in ("is_success", "picks_lifted", "places_ok")), _reps_cell(r, cfg.replicates),
+                 _train_cell(r)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""] + ([REUSED_NOTE, ""] if any(r["train_reused"] for r in rows) else [])
 
 
 def _outside_fill_text(cfg: ExperimentConfig) -> str:
