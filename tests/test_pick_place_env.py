@@ -83,16 +83,12 @@ def test_the_home_view_is_re_rendered_after_the_release_without_the_arm(stack_ru
     assert red.sum() > 0 and (red & blue0).sum() >= 0.6 * blue0.sum()
 
 
+# 20 seeded scenes per task, as the generator draws them (rotation random): the acceptance.
 EXPERT_SCENES = 20
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", [
-    "stack",
-    pytest.param("place", marks=pytest.mark.xfail(reason="the held rectangle creeps in the fingers while the wrist "
-                                                        "turns: 10 of 20 scenes", strict=False)),
-    pytest.param("pyramid", marks=pytest.mark.xfail(reason="18 of 20 scenes: below the 95 % target", strict=False)),
-])
+@pytest.mark.parametrize("task", ["stack", "place", "pyramid"])
 def test_each_tasks_expert_succeeds_on_95_percent_of_seeded_scenes(task):
     env = PickPlaceEnv(task=task, rotation="random", live_camera=False, terminate_on_success=False)
     wins = sum(run_pick_place_episode(env, PickPlaceExpert(), seed)[0] for seed in range(EXPERT_SCENES))

@@ -38,7 +38,12 @@ from lerobot_eam.envs.tasks import (
 FINGER_CLEARANCE_M = 0.03
 # The fingers count as open (a release completed) at this measured gripper state or below (0 open .. 1 closed).
 GRIPPER_OPEN_STATE = 0.1
-NOSLIP_ITERATIONS = 5
+# MuJoCo no-slip passes per step, by task (with the finger pads of lerobot_eam.envs.scene). The pass
+# solves friction without the soft constraints' regularisation, so a held cube creeps less in the
+# fingers: pyramid expert 19/20 seeded scenes with it, 15/20 without (the cubes end toppled or off
+# their slot). With the rectangle it does the opposite (place: 15/20 with it, 19/20 without), so
+# ``place`` runs without it. It costs ~20-25 % of a step.
+NOSLIP_ITERATIONS = {"stack": 5, "place": 0, "pyramid": 5}
 TASK_DESCRIPTIONS = {
     "stack": "put the red cube on the blue cube",
     "place": "put the red rectangle into the green outline",
@@ -83,10 +88,7 @@ class PickPlaceEnv(PandaGraspEnv):
         self._half = [self._target_half_size_m.copy()] + [np.array(OBJECT_HALF_SIZES_M["cube"])] * TASK_BLOCKS[task]
         self._patch = self.model.geom("goal_patch").id if task != "stack" else None
         self._robot_body = np.array([self.model.body(b).name.startswith("panda0_") for b in range(self.model.nbody)])
-        # MuJoCo's soft friction lets a held object creep in the fingers while the wrist turns (a
-        # held rectangle turned 10 % less than the TCP); the no-slip pass removes most of it
-        # (pyramid expert: 2 / 4 scenes without it, 4 / 4 with it; it triples a step's cost).
-        self.model.opt.noslip_iterations = NOSLIP_ITERATIONS
+        self.model.opt.noslip_iterations = NOSLIP_ITERATIONS[task]
         self._goal_pose = np.zeros(3)
         self._stable_needed = stable_steps_needed(self.config.fps)
         self._task_outcome = PickPlaceOutcome(num_slots=len(self.slots_spec()))

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lerobot_eam.envs.finger_pads import add_finger_pads, stiffen_finger_servos
 from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M, OBJECT_HALF_SIZES_M
 from lerobot_eam.envs.perspective import PerspectiveCamera
 from lerobot_eam.envs.tasks import PATCH_THICKNESS_M, TASK_BLOCKS, goal_patch_half_m, is_pick_place
@@ -85,6 +86,8 @@ class SceneSpec:
             (posed at reset), metres; None: none.
         hideable_robot: put the robot's visible geoms into :data:`ROBOT_HIDEABLE_GROUP`, so that a
             render can leave the arm out.
+        finger_pads: flat pads on the fingers' inner faces (:mod:`lerobot_eam.envs.finger_pads`), for holding
+            an object through a transport and a wrist turn (pick-and-place scenes).
     """
 
     workspace: Workspace
@@ -99,6 +102,7 @@ class SceneSpec:
     blocks: int = 0
     goal_patch_half_m: tuple[float, float] | None = None
     hideable_robot: bool = False
+    finger_pads: bool = False
 
     @classmethod
     def for_env(cls, config) -> SceneSpec:
@@ -117,6 +121,7 @@ class SceneSpec:
             blocks=TASK_BLOCKS.get(config.task, 0),
             goal_patch_half_m=goal_patch_half_m(config.task, config.object_half_size_m, OBJECT_HALF_SIZES_M["cube"]),
             hideable_robot=is_pick_place(config.task),
+            finger_pads=is_pick_place(config.task),
         )
 
 
@@ -314,12 +319,16 @@ def build_model(spec: SceneSpec) -> mujoco.MjModel:
         if spec.wrist_camera:
             # Looks along the fingers (link7 +z), image up towards the hand's +x.
             link7.add_camera(name="wrist", pos=[0.06, 0.0, 0.14], quat=_wrist_quat(), fovy=70)
+        if spec.finger_pads:
+            add_finger_pads(mj_spec)
         for body in mj_spec.bodies:
             # Gravity compensation on the robot: without it the arm sags and the grasp slips.
             if body.name.startswith("panda0_"):
                 body.gravcomp = 1.0
         model = mj_spec.compile()
     _stiffen_arm_servos(model)
+    if spec.finger_pads:
+        stiffen_finger_servos(model)
     if spec.hideable_robot:
         for g in range(model.ngeom):
             if model.body(model.geom_bodyid[g]).name.startswith("panda0_") and model.geom_group[g] == 0:
