@@ -211,3 +211,43 @@ def save_figure(fig, path: str | Path, dpi: int, rect: tuple[float, float, float
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def save_pick_place_overlay(path: str | Path, image, pick_map, place_map, workspace: Workspace, pick, place,
+                            title: str | None = None) -> Path:
+    """Three panels of one pick-and-place primitive: the input image with the decoded pick (cyan) and
+    place (magenta) grippers, the pick map and the place map over the image, each with its gripper.
+
+    ``pick_map`` / ``place_map``: (H, W) or (K, H, W) logits (shown: the max over the K angle bins);
+    ``pick`` / ``place``: the decoded [x, y, z, yaw] (base frame, m, rad).
+    """
+    return save_figure(draw_pick_place_overlay(image, pick_map, place_map, workspace, pick, place, title), path, dpi=90)
+
+
+def draw_pick_place_overlay(image, pick_map, place_map, workspace: Workspace, pick, place, title: str | None = None):
+    """The figure :func:`save_pick_place_overlay` saves (open; the caller closes it)."""
+    img = _to_hwc_uint8(image)
+    fig, axes = plt.subplots(1, 3, figsize=(7.5, 2.8))
+    poses = {"pick": (pick, "cyan"), "place": (place, "magenta")}
+    panels = [("input, decoded pick / place", None, ("pick", "place")),
+              ("pick map (max over angles)", pick_map, ("pick",)),
+              ("place map, given the pick", place_map, ("place",))]
+    for ax, (label, logits, drawn) in zip(axes, panels, strict=True):
+        ax.imshow(img)
+        if logits is not None:
+            ax.imshow(_display_map(logits), cmap="viridis", alpha=0.6)
+        for name in drawn:
+            target, colour = poses[name]
+            xy = (float(target[0]), float(target[1]))
+            seg = gripper_segments_px(workspace, xy, float(target[3]))
+            for bar in seg["fingers"]:
+                ax.plot(bar[:, 1], bar[:, 0], "-", color=colour, lw=2.5, gid=f"{name}_finger")
+            ax.plot(seg["closing"][:, 1], seg["closing"][:, 0], "--", color=colour, lw=1)
+        ax.set_title(label, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_xlim(-0.5, img.shape[1] - 0.5)
+        ax.set_ylim(img.shape[0] - 0.5, -0.5)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return fig

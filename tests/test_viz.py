@@ -10,6 +10,7 @@ from lerobot_eam.envs.grasp_geometry import GRIPPER_OPENING_M
 from lerobot_eam.viz import (
     box_outline_px,
     draw_map_overlay,
+    draw_pick_place_overlay,
     gripper_segments_px,
     world_to_pixel_affine,
 )
@@ -110,3 +111,27 @@ def test_compose_overlays_redraws_from_arrays_with_or_without_a_decoded_yaw(tmp_
     rec = {"seed": 7, "target_pose": [0.5, 0.0, 0.3], "is_success": False, "is_reached": True, "yaw_error_deg": 2.0}
     (path,) = compose_overlays(tmp_path, [rec], ws, count=2, start_seed=7, object_half_size_m=(0.045, 0.015, 0.02))
     assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_pick_place_overlay_draws_the_pick_on_the_pick_map_and_the_place_on_the_place_map():
+    import matplotlib.pyplot as plt
+
+    ws = Workspace(height_px=32, width_px=32)
+    pick, place = (0.45, -0.1, 0.02, 0.3), (0.6, 0.12, 0.065, -0.5)
+    fig = draw_pick_place_overlay(np.zeros((3, 32, 32), np.float32), np.random.rand(8, 32, 32), np.random.rand(8, 32, 32),
+                                  ws, pick, place)
+    try:
+        def fingers(ax, name):
+            return [np.stack([ln.get_ydata(), ln.get_xdata()], axis=1) for ln in ax.lines if ln.get_gid() == f"{name}_finger"]
+
+        for ax, drawn in zip(fig.axes, (("pick", "place"), ("pick",), ("place",)), strict=True):
+            for name, pose in (("pick", pick), ("place", place)):
+                bars = fingers(ax, name)
+                if name not in drawn:
+                    assert not bars
+                    continue
+                expected = gripper_segments_px(ws, pose[:2], pose[3])["fingers"]
+                for bar, want in zip(bars, expected, strict=True):
+                    np.testing.assert_allclose(bar, want)
+    finally:
+        plt.close(fig)
