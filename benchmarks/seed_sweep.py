@@ -94,6 +94,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=400, help="training steps of batch 16 (the shipped configs' 400)")
     ap.add_argument("--jobs", type=int, default=max(1, os.cpu_count() or 1))
     ap.add_argument("--out", required=True, help="JSON-lines file of records; cells already in it are skipped")
+    ap.add_argument("--report-only", action="store_true", help="print the table of the records in --out, run nothing")
     args = ap.parse_args()
     out = Path(args.out)
     done = [json.loads(line) for line in out.read_text().splitlines() if line.strip()] if out.exists() else []
@@ -102,6 +103,9 @@ def main() -> int:
     todo = [(rc, root, bb, s) for s in args.seeds for rc in args.recipes for root in args.roots for bb in args.backbones
             if cell_key(rc, root, bb, s) not in have]
     print(f"[seed_sweep] {len(have)} cells done, {len(todo)} to run with {args.jobs} jobs", flush=True)
+    if args.report_only:
+        print(summarise(done))
+        return 0
     failed = 0
     with concurrent.futures.ProcessPoolExecutor(args.jobs) as pool:
         futures = {pool.submit(run_cell, *cell, args): cell for cell in todo}
