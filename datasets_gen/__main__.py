@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +18,7 @@ from datasets_gen import options
 from datasets_gen.config import GenerationConfig, GenerationError
 from datasets_gen.options import cli
 from lerobot_eam.envs.configuration import OBJECTS, ROTATIONS, PandaGraspConfig
+from lerobot_eam.envs.perspective import CAMERAS
 from lerobot_eam.envs.tasks import TASKS
 
 GENERATION_FLAGS = ("repo_id", "expert", "num_locations", "grasps_per_location", "seed", "video", "checkpoint_every")
@@ -37,7 +39,22 @@ ENV_FLAGS = {
                        "policies read); --no-live-camera records only the reset-time top_home view, all EAM reads, "
                        "and skips a render per step"),
     "wrist_camera": cli("also record an eye-in-hand image"),
-    "depth_camera": cli("also record the top camera's depth as heights above the table top, metres"),
+    "depth_camera": cli("also record the top camera's depth, metres: heights above the table top from the "
+                        "orthographic camera, z-depth (along the optical axis) from the perspective one"),
+    # The perspective top camera (docs/camera.md); refused with the orthographic one. At their
+    # defaults they stay out of the generation identity, so orthographic datasets keep theirs.
+    "camera": cli("top camera: orthographic (straight down, the image is the workspace; the published experiments) "
+                  "or perspective (a posed pinhole camera, --camera-* below)", choices=CAMERAS),
+    "camera_x_m": cli("perspective camera centre x, base frame, m"),
+    "camera_y_m": cli("perspective camera centre y, base frame, m"),
+    "camera_z_m": cli("perspective camera centre z (height above the table top), m"),
+    "camera_tilt_deg": cli("optical axis' angle from straight down, deg"),
+    "camera_pan_deg": cli("optical axis' heading on the table, base-frame yaw, deg (the image's up points that way)"),
+    "camera_fov_deg": cli("vertical (= horizontal) field of view, deg"),
+    "camera_k1": cli("radial lens distortion k1 (OpenCV, normalised coordinates)"),
+    "camera_k2": cli("radial lens distortion k2 (OpenCV, normalised coordinates)"),
+    "camera_jitter_m": cli("per-episode camera position jitter: each coordinate moves by U[-j, j] m"),
+    "camera_jitter_deg": cli("per-episode camera tilt / pan / roll jitter: each by U[-j, j] deg"),
 }
 
 
@@ -109,6 +126,19 @@ def _push_parser() -> argparse.ArgumentParser:
     return p
 
 
+def env_error(message: str) -> str:
+    """An env config error as the generator's user reads it: ``camera='perspective' (--env.camera=perspective)``
+    (``lerobot-eval``'s flag) becomes ``--camera perspective`` and every field of ``ENV_FLAGS`` its flag
+    (``camera_tilt_deg`` -> ``--camera-tilt-deg``; the bare word "camera" only where it names the field)."""
+    message = re.sub(r"(\w+)='([\w.-]+)' \(--env\.\1=\2\)", lambda m: f"{options.flag_name(m[1])} {m[2]}", message)
+    message = re.sub(r"--env\.(\w+)=(\S+?)(?=[)\s,;]|$)", lambda m: f"{options.flag_name(m[1])} {m[2]}", message)
+    message = re.sub(r"(?<![\w.-])camera (is|must)\b", r"--camera \1", message)
+    for name in sorted(set(ENV_FLAGS) - {"camera"}, key=len, reverse=True):
+        # Whole words only, not already a flag and not part of another word.
+        message = re.sub(rf"(?<![\w.-]){name}(?![\w-])", options.flag_name(name), message)
+    return message
+
+
 def _generate(argv: list[str]) -> tuple[dict, str]:
     from datasets_gen.generate import Shard, generate
 
@@ -118,7 +148,7 @@ def _generate(argv: list[str]) -> tuple[dict, str]:
     try:
         env_cfg = PandaGraspConfig(**options.values(a, PandaGraspConfig, ENV_FLAGS))
     except ValueError as e:
-        raise GenerationError(options.name_flags(str(e), ENV_FLAGS)) from None
+        raise GenerationError(env_error(str(e))) from None
     cfg = GenerationConfig(root=str(Path(root)), env=env_cfg, **options.values(a, GenerationConfig, GENERATION_FLAGS))
     shard = Shard.parse(run.shard) if run.shard else None
     record = generate(cfg, resume=run.resume, progress=not run.no_progress, workers=run.workers, shard=shard)

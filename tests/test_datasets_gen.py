@@ -267,6 +267,8 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
         "--region", "--distractors", "--image-size", "--fps", "--seed", "--video", "--wrist-camera", "--resume",
         "--checkpoint-every", "--no-progress", "--workers", "--shard", "--expert",
         "--object-height", "--size-jitter", "--depth-camera", "--live-camera", "--task",
+        "--camera", "--camera-x-m", "--camera-y-m", "--camera-z-m", "--camera-tilt-deg", "--camera-pan-deg",
+        "--camera-fov-deg", "--camera-k1", "--camera-k2", "--camera-jitter-m", "--camera-jitter-deg",
     }
     for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
         for f in fields(cls):
@@ -276,6 +278,37 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
     assert flags["object"].choices == ("cube", "rect")
     assert flags["expert"].default == "grasp" and flags["expert"].choices == ("grasp", "velocity")
     assert flags["repo_id"].required
+
+
+def test_camera_flags_map_to_the_env_fields_and_keep_the_orthographic_identity():
+    from datasets_gen.__main__ import ENV_FLAGS, _generate_parser
+
+    def env(argv):
+        a = _generate_parser().parse_args(["--repo-id", REPO, *argv])
+        return PandaGraspConfig(**{k: getattr(a, k) for k in ENV_FLAGS})
+
+    # No camera flag: the identity a dataset made before the flags existed had.
+    assert env([]).identity_dict() == PandaGraspConfig().identity_dict()
+    assert not any(k.startswith("camera") and k != "camera_yaw_deg" for k in env([]).identity_dict())
+    cfg = env(["--camera", "perspective", "--camera-x-m", "0.95", "--camera-y-m", "0.25", "--camera-z-m", "0.9",
+               "--camera-tilt-deg", "36", "--camera-pan-deg", "-150", "--camera-fov-deg", "50", "--camera-k1", "-0.05",
+               "--camera-k2", "0.01", "--camera-jitter-m", "0.01", "--camera-jitter-deg", "1"])
+    assert (cfg.camera, cfg.camera_x_m, cfg.camera_y_m, cfg.camera_z_m, cfg.camera_tilt_deg, cfg.camera_pan_deg,
+            cfg.camera_fov_deg, cfg.camera_k1, cfg.camera_k2, cfg.camera_jitter_m, cfg.camera_jitter_deg) == (
+        "perspective", 0.95, 0.25, 0.9, 36.0, -150.0, 50.0, -0.05, 0.01, 0.01, 1.0)
+    assert cfg.identity_dict()["camera_tilt_deg"] == 36.0
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--camera-tilt-deg", "40"], "--camera-tilt-deg shape the perspective camera, but --camera is 'orthographic': "
+                                  "set --camera perspective"),
+    (["--camera", "perspective", "--camera-fov-deg", "10"], "widen --camera-fov-deg, raise --camera-z-m"),
+])
+def test_camera_flag_errors_name_the_generator_flags(tmp_path, capsys, args, match):
+    code = cli_main(["--repo-id", REPO, "--root", str(tmp_path / "ds"), "--num-locations", "1", "--no-progress", *args])
+    assert code == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()
 
 
 @pytest.mark.slow
