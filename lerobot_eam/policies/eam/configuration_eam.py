@@ -7,7 +7,6 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
@@ -19,10 +18,18 @@ from lerobot_eam.envs.configuration import (
     PandaGraspConfig,
     recorded_env_config,
 )
-from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY, TCP_DIM
+from lerobot_eam.envs.features import GRASP_TARGET_KEY, TCP_DIM
 from lerobot_eam.envs.schedule import PickPlaceSchedule
 from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalization
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
+
+from .config_checks import (
+    check_calibration_for_dataset,
+    check_calibration_size,
+    check_depth_stats,
+    check_task,
+    resolve_calibration,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -30,15 +37,6 @@ BACKBONES_HINT = "'unet' or a group name such as 'C4', 'C8', 'D4'"
 LOSSES = ("l1_mse", "peak_l1_mse", "softmax_ce")
 REPLAN_MODES = ("once", "every_step")
 HEAD_INITS = ("prior", "default")
-# Depth in metres above the table: no point of a top view reaches this (the camera is 1.5 m up, the
-# tallest object 10 cm), while any object in millimetres (LeRobot's default unit) is >= 20.
-MAX_DEPTH_M = 1.0
-DEPTH_UNIT_HINT = (
-    "depth must be heights above the table in metres; LeRobotDataset returns depth in millimetres unless "
-    "depth_output_unit='m': train with --dataset.depth_output_unit=m (the configs/train_eam_*.json set it)"
-)
-
-
 def default_antialias(backbone: str) -> bool:
     """``EAMConfig.antialias`` when not given: on for the groups with rotations that are not grid
     operations (C8, C16, D8...), off for ``unet`` and the exact groups (C4, D4)."""
@@ -115,6 +113,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             expert's ``pick_place_schedule`` and stops after ``primitives`` primitives (None: read
             from the dataset's ``primitive_index`` at training start, and saved)
             (:mod:`~lerobot_eam.policies.eam.action_head`).
+        calibration, calibration_data, rectify_height_m: a perspective camera's ``calibration.json``
+            (path; read into ``calibration_data``, saved with the config, and the path cleared) and the
+            plane height (m above the table; None: ``2 * grasp_height_m``, the nominal object's top) its images are rectified onto the
+            workspace grid from (:mod:`lerobot_eam.rectify`). A new path at evaluation replaces the data.
 
     At training start :meth:`validate_dataset` checks the settings shared with the env (workspace,
     camera yaw, fps, grasp height, image size) against the dataset's generation record.
@@ -165,6 +167,10 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     primitives: int | None = None
     holding_gripper_min: float = 0.15
     holding_gripper_max: float = 0.95
+
+    calibration: str | None = None
+    calibration_data: dict | None = None
+    rectify_height_m: float | None = None
 
     # Thesis 8.1: Adam, lr 1e-3, weight decay 1e-7.
     optimizer_lr: float = 1e-3
@@ -241,6 +247,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             from .place import check_pick_place_values
 
             check_pick_place_values(self)
+        resolve_calibration(self)
 
     # -- LeRobot contract ----------------------------------------------------------------------
     @property
@@ -271,6 +278,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             )
         if h != w:
             raise ValueError(f"the action map must be square like the workspace image, got {h}x{w}")
+        check_calibration_size(self, w, h)
         if self.use_depth:
             if self.depth_key not in images:
                 raise ValueError(
@@ -313,7 +321,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         """
         root = Path(dataset_meta.root)
         name = getattr(dataset_meta, "repo_id", None) or root.name
-        self._check_task(dataset_meta, name)
+        check_task(self, dataset_meta, name)
         # (this config's side, its value, the dataset's side, its value, the flag that fixes it)
         found: list[tuple[str, object, str, object, str | None]] = []
         if int(dataset_meta.fps) != self.fps:
@@ -341,8 +349,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             ]
             if env.image_size != self.image_size_px:
                 found.append((f"{self.image_key} size, px", self.image_size_px, "env.image_size", env.image_size, None))
+        check_calibration_for_dataset(self, env, name)
         if self.use_depth:
-            self._check_depth_stats(dataset_meta)
+            check_depth_stats(self, dataset_meta)
         if not found:
             return
         lines = [f"  {mine} = {a}, but the dataset's {theirs} = {b}" for mine, a, theirs, b, _ in found]
@@ -357,31 +366,6 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             + "\n".join(lines)
             + f"\n{fix}"
         )
-
-    def _check_task(self, dataset_meta, name: str) -> None:
-        # A place dataset's `action` is no grasp label, and a grasp dataset has no place: refuse both.
-        is_place = PLACE_TARGET_KEY in (getattr(dataset_meta, "features", None) or {})
-        if self.pick_place and not is_place:
-            raise ValueError(
-                f"policy.pick_place=true trains a pick and a place map, but dataset {name} is a grasp dataset (no "
-                f"{PLACE_TARGET_KEY!r} feature): train it with --policy.pick_place=false (configs/train_eam_c8.json), "
-                "or generate a pick-and-place dataset with `python -m datasets_gen --task stack|place|pyramid`"
-            )
-        if is_place and not self.pick_place:
-            raise ValueError(
-                f"dataset {name} is a pick-and-place dataset (it has {PLACE_TARGET_KEY!r}), but policy.pick_place=false "
-                "trains a single grasp: train with --policy.pick_place=true (configs/train_eam_c8_pick_place.json)"
-            )
-
-    def _check_depth_stats(self, dataset_meta) -> None:
-        # The statistics LeRobot rescales to the unit its dataset returns depth in: refuse millimetres
-        # before the first step, not with a batch error after the data loader has started.
-        stats = (getattr(dataset_meta, "stats", None) or {}).get(self.depth_key)
-        if stats is not None and "max" in stats and float(np.max(stats["max"])) > MAX_DEPTH_M:
-            raise ValueError(
-                f"{self.depth_key} reaches {float(np.max(stats['max'])):g} in the dataset's statistics as loaded: "
-                + DEPTH_UNIT_HINT
-            )
 
     # -- derived -------------------------------------------------------------------------------
     @property

@@ -323,3 +323,18 @@ def height_loss(
     pred = values_at_pixels(height_map, torch.as_tensor(rows), torch.as_tensor(cols))
     err = (pred - z_m.to(pred) / LEARNED_HEIGHT_UNIT_M).abs() * valid.to(pred)
     return err.sum() / valid.sum().clamp(min=1)
+
+
+def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = None, angle_target: str = "linear",
+                period_rad: float = math.pi, sigma_px: float = DEFAULT_SIGMA_PX) -> float:
+    """Logit of the best flat map: ``logit(mean target value)`` of a grasp at the workspace centre.
+
+    With ``num_angles`` the mean is over the (angle, pixel) target of a yaw-0 grasp. For
+    ``softmax_ce`` a flat map's level does not matter (softmax is shift invariant): 0.
+    """
+    if loss == "softmax_ce":
+        return 0.0
+    p = float(make_target_maps(workspace, [workspace.center_m], kind=map_type, sigma_px=sigma_px).mean())
+    if num_angles is not None:
+        p *= float(angle_weights([0.0], num_angles, angle_target, period_rad).mean())
+    return math.log(p / (1 - p))

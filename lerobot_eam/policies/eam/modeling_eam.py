@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 from collections import deque
 from pathlib import Path
 
@@ -15,8 +14,10 @@ from torch import Tensor, nn
 from lerobot_eam.backbones import make_backbone
 from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.policies.images import metre_depth, unit_float_images
+from lerobot_eam.rectify import Rectifier
 
-from .configuration_eam import DEPTH_UNIT_HINT, MAX_DEPTH_M, EAMConfig
+from .config_checks import DEPTH_UNIT_HINT, MAX_DEPTH_M, MAX_Z_DEPTH_M, calibration_camera, rectify_plane_m
+from .configuration_eam import EAMConfig
 from .decode import (
     LEARNED_HEIGHT_UNIT_M,
     angle_scores,
@@ -26,7 +27,7 @@ from .decode import (
     peak_cells,
     yaw_error_rad,
 )
-from .maps import DEFAULT_SIGMA_PX, angle_weights, eam_loss, height_loss, make_orientation_targets, make_target_maps
+from .maps import eam_loss, height_loss, make_orientation_targets, make_target_maps, prior_logit
 from .overlays import write_overlays
 from .pick_place import PickPlaceMixin
 
@@ -39,21 +40,6 @@ NO_PEAK_DECODE_ERROR_MM = 20.0
 NO_PEAK_WINDOW_BATCHES = 50
 # The network reads depth in decimetres: the 2-10 cm objects are 0.2-1, the range of the RGB channels.
 DEPTH_INPUT_UNIT_M = 0.1
-
-
-def prior_logit(workspace, map_type: str, loss: str, num_angles: int | None = None, angle_target: str = "linear",
-                period_rad: float = math.pi, sigma_px: float = DEFAULT_SIGMA_PX) -> float:
-    """Logit of the best flat map: ``logit(mean target value)`` of a grasp at the workspace centre.
-
-    With ``num_angles`` the mean is over the (angle, pixel) target of a yaw-0 grasp. For
-    ``softmax_ce`` a flat map's level does not matter (softmax is shift invariant): 0.
-    """
-    if loss == "softmax_ce":
-        return 0.0
-    p = float(make_target_maps(workspace, [workspace.center_m], kind=map_type, sigma_px=sigma_px).mean())
-    if num_angles is not None:
-        p *= float(angle_weights([0.0], num_angles, angle_target, period_rad).mean())
-    return math.log(p / (1 - p))
 
 
 __all__ = ["EAMPolicy", "prior_logit", "yaw_error_rad"]
@@ -91,6 +77,8 @@ class EAMPolicy(PickPlaceMixin, PreTrainedPolicy):
             num_angles=config.num_angles if config.predict_yaw else None, height_channel=self.learns_height,
         )
         self.workspace = config.workspace()
+        camera = calibration_camera(config)  # --policy.calibration: every image read is rectified onto the grid
+        self._rectifier = None if camera is None else Rectifier(camera, self.workspace, rectify_plane_m(config))
         if config.head_init == "prior":
             self.backbone.init_head(bias=prior_logit(
                 self.workspace, config.map_type, config.loss, config.num_angles if config.predict_yaw else None,
@@ -381,11 +369,18 @@ class EAMPolicy(PickPlaceMixin, PreTrainedPolicy):
                 f"EAM reads the top image {key!r}, which the batch lacks; it has {sorted(batch)}. Pass that "
                 "observation, or set --policy.image_key to the key holding the top-down workspace image"
             )
-        return batch[key]
+        if self._rectifier is None:
+            return batch[key]
+        return self._rectifier.image(unit_float_images(batch[key], key), key)
 
     def _depth(self, batch: dict[str, Tensor]) -> Tensor | None:
-        """The batch's depth (metres) with ``use_depth``, else None; missing depth is reported by :meth:`predict_outputs`."""
-        return batch.get(self.config.depth_key) if self.config.use_depth else None
+        """The batch's depth with ``use_depth`` (heights above the table, m; a calibrated camera's z-depth
+        rectified into them), else None; missing depth is reported by :meth:`predict_outputs`."""
+        key = self.config.depth_key
+        depth = batch.get(key) if self.config.use_depth else None
+        if depth is None or self._rectifier is None:
+            return depth
+        return self._rectifier.heights(metre_depth(depth, key, MAX_Z_DEPTH_M, DEPTH_UNIT_HINT), key)
 
     def _actions_at(self, step: int, grasp: Tensor) -> Tensor:
         out = []
