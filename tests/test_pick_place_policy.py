@@ -18,7 +18,7 @@ from lerobot_eam.envs.schedule import GRIPPER_OPEN, pick_place_action
 from lerobot_eam.errors import InvalidConfigError
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
-from lerobot_eam.policies.eam.place import correlate, pick_kernels
+from lerobot_eam.policies.eam.place import RegularPlaceHead, correlate, pick_kernels
 
 IMG = "observation.images.top_home"
 DEPTH = "observation.images.top_home_depth"
@@ -80,12 +80,18 @@ def transformed_pick(ws, pick, group, g):
 def test_pick_and_place_maps_are_exactly_equivariant_at_90_deg(backbone):
     n = 16  # the property does not depend on the size
     policy = pick_place_policy(size=n, backbone=backbone, head_init="default", place_crop_px=7).eval()
+    assert_maps_equivariant(policy, backbone, pick=True)
+
+
+def assert_maps_equivariant(policy, backbone, pick):
+    """The place map (and with ``pick`` the pick map) of random images and picks moves exactly with every grid element."""
+    n = policy.workspace.height_px
     group, ws = from_name(backbone), policy.workspace
     torch.manual_seed(1)
     images = torch.rand(2, 3, n, n)
     picks = torch.tensor([[0.41, 0.07, 0.02, 0.3], [0.58, -0.12, 0.02, -1.1]])
     with torch.no_grad():
-        pick_map = policy.predict_map(images)
+        pick_map = policy.predict_map(images) if pick else None
         place_map, height = policy.predict_place(images, picks)
     exact = [g for g in range(1, group.order) if group.is_exact(g)]
     assert len(exact) == (7 if group.dihedral else 3)  # every quarter turn, and D4's mirrors
@@ -93,12 +99,79 @@ def test_pick_and_place_maps_are_exactly_equivariant_at_90_deg(backbone):
         moved = group.transform_image(images, g)
         moved_picks = torch.stack([transformed_pick(ws, p, group, g) for p in picks])
         with torch.no_grad():
-            got_pick = policy.predict_map(moved)
+            pairs = [(policy.predict_map(moved), pick_map)] if pick else []
             got_place, got_height = policy.predict_place(moved, moved_picks)
-        for got, want in ((got_pick, pick_map), (got_place, place_map)):
+        for got, want in [*pairs, (got_place, place_map)]:
             want = transform_angle_map(want, group, g)  # pixels moved, bins shifted (and negated by a mirror)
             assert (got - want).abs().max() <= 1e-5 * want.abs().max(), f"{backbone} element {g}"
         assert torch.allclose(got_height, group.transform_image(height, g), atol=1e-5)
+
+
+@pytest.mark.parametrize("backbone", ["C4", "C8", "D4"])
+def test_regular_place_fields_are_exactly_equivariant_at_90_deg(backbone):
+    """place_fields=regular: key and query keep their orientation channels, and the place map still moves exactly.
+
+    One regular field each and one resolution level (the property depends on neither): the error is float32
+    rounding of the sampling positions and features, summed over |G| times more terms than the
+    scalar kernels' (in float64 it is ~5e-15).
+    """
+    policy = pick_place_policy(size=16, backbone=backbone, head_init="default", place_crop_px=7, depth=1,
+                               place_fields="regular", base_width=1, place_feature_dim=1).eval()
+    assert isinstance(policy.place_net.head, RegularPlaceHead)
+    assert_maps_equivariant(policy, backbone, pick=False)
+
+
+def window(x, centre, half):
+    return x[0, :, centre - half : centre + half + 1, centre - half : centre + half + 1]
+
+
+@pytest.mark.parametrize("backbone", ["C4", "C8", "D4"])
+def test_regular_kernels_turn_their_orientation_channels_with_the_window(backbone):
+    """A kernel turned by a group rotation g is the window of the regular field transformed by g (pixels and channels),
+    averaged with its half turn: the channel shift goes the way the window turns (which equivariance alone cannot tell)."""
+    group = from_name(backbone)
+    torch.manual_seed(0)
+    q = torch.randn(1, 2 * group.order, 15, 15, dtype=torch.float64)
+    p = torch.tensor([7.0])
+    k = pick_kernels(q, p, p, torch.tensor([0.0]), 4, 7, group)  # 4 bins: 0, 45, 90, 135 deg from the pick angle
+    for b, g in ((0, (0, 0)), (2, (group.n // 4, 0))):  # no turn; a quarter turn, r^(n/4)
+        turned = group.transform_regular(q, g)
+        want = (window(turned, 7, 3) + window(group.transform_regular(turned, (group.n // 2, 0)), 7, 3)) / 2
+        assert torch.allclose(k[0, b], want, atol=1e-12), f"{backbone} bin {b}"
+
+
+def test_regular_kernels_interpolate_between_the_two_neighbouring_group_rotations():
+    """C8's bins are 22.5 deg apart, its rotations 45 deg: bin 1 from a pick at 0 mixes r^0 and r^1 half and half."""
+    group = from_name("C8")
+    v = torch.randn(8, dtype=torch.float64)
+    q = v[None, :, None, None].expand(1, 8, 31, 31).contiguous()  # constant fields: only the channels move
+    k = pick_kernels(q, torch.tensor([15.0]), torch.tensor([15.0]), torch.tensor([0.0]), 8, 3, group)
+
+    def turned(j):  # the regular action of r^j on one fibre
+        return v[group.regular_permutation((j, 0))]
+
+    for b, shifts in ((0, (0, 0, 4, 4)), (1, (0, 1, 4, 5)), (4, (2, 2, 6, 6))):
+        want = sum(turned(j) for j in shifts) / 4  # (its two neighbours + their half turns) / 4
+        assert torch.allclose(k[0, b, :, 1, 1], want, atol=1e-12), f"bin {b}"
+
+
+def test_regular_place_fields_reload_and_train_and_are_refused_without_a_group(tmp_path):
+    # C4: its free filters build fast; the head, export and reload do not depend on the group.
+    policy = pick_place_policy(size=16, backbone="C4", depth=1, base_width=1, place_fields="regular", place_feature_dim=1)
+    images, picks = torch.rand(2, 3, 16, 16), torch.tensor([[0.41, 0.07, 0.02, 0.3], [0.58, -0.12, 0.02, -1.1]])
+    loss, _ = policy.forward({IMG: images, GRASP_TARGET_KEY: picks, PLACE_TARGET_KEY: picks.flip(0)})
+    loss.backward()
+    assert policy.place_net.head.fields.weight.grad.abs().sum() > 0  # the regular head is trained
+    policy.eval().save_pretrained(tmp_path)
+    loaded = EAMPolicy.from_pretrained(tmp_path).eval()
+    assert loaded.config.place_fields == "regular"
+    with torch.no_grad():
+        assert torch.equal(policy.predict_place(images, picks)[0], loaded.predict_place(images, picks)[0])
+    with pytest.raises(InvalidConfigError, match=r"place_fields=regular.*unet has none"):
+        make_config(pick_place=True, backbone="unet", place_fields="regular")
+    with pytest.raises(InvalidConfigError, match=r"place_fields must be one of"):
+        make_config(pick_place=True, place_fields="vector")
+    assert make_config(pick_place=True).place_fields == "scalar"  # the default: group-pooled, as before
 
 
 def test_place_map_is_conditioned_on_the_pick():

@@ -108,6 +108,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             and correlated with its ``place_feature_dim`` key features), trained with the true pick
             and weighted by ``place_loss_weight``; the place z is the depth at the place pixel plus
             the pick's z plus ``place_clearance_m`` with ``use_depth``, else a learned channel.
+            ``place_fields``: key / query as ``"scalar"`` (group-pooled) or ``"regular"`` (G-CNN orientation) fields.
             ``select_action`` picks or places by the gripper state (holding: between
             ``holding_gripper_min`` and ``holding_gripper_max``, 0 open .. 1 closed), plays the
             expert's ``pick_place_schedule`` and stops after ``primitives`` primitives (None: read
@@ -161,6 +162,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     pick_place: bool = False
     place_crop_px: int = 17
     place_feature_dim: int = 4
+    place_fields: str = "scalar"
     place_loss_weight: float = 1.0
     place_clearance_m: float = 0.003
     pick_place_schedule: PickPlaceSchedule = field(default_factory=PickPlaceSchedule)

@@ -23,7 +23,7 @@ from .action_head import PickPlaceActor
 from .decode import LEARNED_HEIGHT_UNIT_M, decode_height, peak_cells, values_at_pixels
 from .maps import eam_loss, height_loss, make_orientation_targets
 from .overlays import write_overlays
-from .place import make_place_backbone, pick_pixels, place_height_from_depth, place_outputs
+from .place import make_place_backbone, pick_pixels, place_height_conv, place_height_from_depth, place_outputs
 
 TARGET_KEYS = (GRASP_TARGET_KEY, PLACE_TARGET_KEY)
 
@@ -74,11 +74,11 @@ class PickPlaceMixin:
         # Without depth the release height is learned (an invariant output channel); with it, depth decides.
         self.place_net = make_place_backbone(
             cfg.backbone, in_channels=3 + int(cfg.use_depth), feature_dim=cfg.place_feature_dim,
-            height_channel=not cfg.use_depth, base_width=cfg.base_width, depth=cfg.depth, kernel_size=cfg.kernel_size,
+            height_channel=not cfg.use_depth, fields=cfg.place_fields, base_width=cfg.base_width, depth=cfg.depth, kernel_size=cfg.kernel_size,
             padding_mode=cfg.padding_mode, antialias=cfg.antialias,
         )
         if not cfg.use_depth:  # start the learned release height flat at the grasp height
-            conv = self.place_net.head if isinstance(self.place_net.head, torch.nn.Conv2d) else self.place_net.head[-1]
+            conv = place_height_conv(self.place_net)
             with torch.no_grad():
                 conv.weight[-1].normal_(0.0, cfg.head_init_std)
                 conv.bias[-1].fill_(cfg.grasp_height_m / LEARNED_HEIGHT_UNIT_M)
@@ -143,8 +143,9 @@ class PickPlaceMixin:
         """Place logits (B, K, H, W) and the learned release height (B, 1, H, W) or None, given the network input and picks (B, 4)."""
         rows, cols, phi = pick_pixels(self.workspace, picks[:, [0, 1, 3]])
         net = self.place_net if self.training else self._exported(self.place_net)
+        group = self.place_net.group if self.config.place_fields == "regular" else None  # None: scalar fields
         return place_outputs(net(x), rows, cols, phi, self.config.num_angles, self.config.place_crop_px,
-                             self.config.place_feature_dim)
+                             self.config.place_feature_dim, group)
 
     # -- acting --------------------------------------------------------------------------------
     def predict_place(self, images: Tensor, picks: Tensor, depth_m: Tensor | None = None) -> tuple[Tensor, Tensor | None]:

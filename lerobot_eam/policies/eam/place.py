@@ -24,6 +24,29 @@ scene turned by a grid element ``g`` (with the pick turned alike) gives key, que
 by ``g``, and the place map transforms exactly like the pick map
 (:func:`~lerobot_eam.backbones.orientation.transform_angle_map`: pixels moved, bins shifted by
 ``K / 2`` per quarter turn, negated by a mirror), up to float rounding of the sampling positions.
+
+Regular fields (``place_fields="regular"``, Equivariant Transporter's design; a C_n / D_n backbone
+with even ``n``). Group pooling keeps only what is invariant at each pixel, so a small object's
+orientation survives only in the shape of its blob. Instead key and query are ``D`` *regular* fields
+(``D |G|`` channels, field-major as :mod:`lerobot_eam.backbones.groups`): ``Q(x)[h]``, one channel per
+group element ``h``, with ``(g . Q)(x)[h] = Q(g^-1 x)[g^-1 h]``. Turning the kernel by
+``beta_b = phi_b - phi_pick`` then turns its orientation channels too. For a group rotation
+``g = r^j`` (``j = beta_b n / 2 pi`` whole) that is exact: ``kernel_b(u)[h] = query(p + R(-beta_b) u)[r^-j h]``
+(:meth:`Group.regular_permutation`). ``beta_b`` is in general no group angle (the pick angle is
+continuous; C8's steps are 45 deg, its bins 22.5 deg apart), so the channels are shifted by the two
+neighbouring group rotations and mixed linearly,
+
+    S_j = (1 - t) P(r^floor(j)) + t P(r^(floor(j) + 1)),     t = j - floor(j) in [0, 1),
+
+(``P(g)`` the regular permutation of ``g``): the fibre over the circle of rotations is interpolated
+like the window over the plane. ``S_j`` is continuous in ``j``, equals ``P(r^j)`` at whole ``j``, and
+commutes with every ``P(r^k)`` (shifts along the same axis), and a mirror ``s`` turns it into
+``S_-j`` (``P(s) P(r^j) P(s) = P(r^-j)``, both halves of a D_n field shift by ``+j`` in their own
+rotation index under ``r^j h``, the mirror maps one half onto the other reversed), so a quarter turn
+or a mirror of the scene still moves the whole place map exactly: the sum over ``(u, h)`` of
+``key . kernel`` only relabels its terms. The half-turn mean turns the channels by ``r^(n/2)``, a
+group element for even ``n`` (exact; an odd ``n`` has no half turn, and :func:`check_pick_place_values`
+refuses it). A plain ``unet`` has no orientation channels: ``regular`` is refused there.
 """
 
 from __future__ import annotations
@@ -35,19 +58,54 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from lerobot_eam.backbones import EAMBackbone, GroupPool, make_backbone
+from lerobot_eam.backbones import EAMBackbone, Group, GroupConv, GroupPool, from_name, make_backbone
 from lerobot_eam.workspace import Workspace
 
+# What the key and query features are (module docstring): group-pooled scalars or regular fields.
+PLACE_FIELDS = ("scalar", "regular")
 
-def make_place_backbone(name: str, in_channels: int, feature_dim: int, height_channel: bool, **kwargs) -> EAMBackbone:
-    """The place network: a UNet like the pick backbone whose head gives ``2 * feature_dim`` (+1) scalar maps.
 
-    Channels ``[0, D)`` are the key, ``[D, 2D)`` the query features, and with ``height_channel`` the
-    last one the learned place height in :data:`~lerobot_eam.policies.eam.decode.LEARNED_HEIGHT_UNIT_M`.
-    A G-CNN's head pools the group axis first (invariant scalars: they turn with the scene like an
-    image). ``kwargs`` are :func:`~lerobot_eam.backbones.make_backbone`'s (no ``num_angles``).
+class RegularPlaceHead(nn.Module):
+    """``2 D`` regular fields (a 1x1 group conv: key, query) and, with ``height_channel``, one invariant scalar last."""
+
+    def __init__(self, group: Group, in_fields: int, feature_dim: int, height_channel: bool) -> None:
+        super().__init__()
+        self.fields = GroupConv(in_fields, 2 * feature_dim, group, kernel_size=1, bias=True)
+        self.height = nn.Sequential(GroupPool(group, "max"), nn.Conv2d(in_fields, 1, 1)) if height_channel else None
+
+    def forward(self, x: Tensor) -> Tensor:
+        out = self.fields(x)
+        return out if self.height is None else torch.cat([out, self.height(x)], dim=1)
+
+
+def place_height_conv(net: EAMBackbone) -> nn.Conv2d:
+    """The 1x1 conv whose last output channel is the place network's learned height."""
+    head = net.head
+    if isinstance(head, RegularPlaceHead):
+        return head.height[-1]
+    return head if isinstance(head, nn.Conv2d) else head[-1]
+
+
+def make_place_backbone(name: str, in_channels: int, feature_dim: int, height_channel: bool, fields: str = "scalar",
+                        **kwargs) -> EAMBackbone:
+    """The place network: a UNet like the pick backbone whose head gives ``2 * feature_dim`` (+1) feature maps.
+
+    ``fields="scalar"``: channels ``[0, D)`` are the key, ``[D, 2D)`` the query features, and with
+    ``height_channel`` the last one the learned place height in
+    :data:`~lerobot_eam.policies.eam.decode.LEARNED_HEIGHT_UNIT_M`; a G-CNN's head pools the group axis
+    first (invariant scalars: they turn with the scene like an image). ``fields="regular"`` (G-CNN
+    only): ``[0, D |G|)`` key and ``[D |G|, 2 D |G|)`` query regular fields (module docstring), the
+    height channel still an invariant scalar. ``kwargs`` are
+    :func:`~lerobot_eam.backbones.make_backbone`'s (no ``num_angles``).
     """
+    if fields not in PLACE_FIELDS:
+        raise ValueError(f"place fields must be one of {PLACE_FIELDS}, got {fields!r}")
     net = make_backbone(name, in_channels=in_channels, num_angles=None, **kwargs)
+    if fields == "regular":
+        if net.group is None:
+            raise ValueError(f"regular place fields need a G-CNN backbone (C_n / D_n), got {name!r}")
+        net.head = RegularPlaceHead(net.group, net.widths[0], feature_dim, height_channel)
+        return net
     out = 2 * feature_dim + int(height_channel)
     conv = nn.Conv2d(net.widths[0], out, kernel_size=1)
     net.head = conv if net.group is None else nn.Sequential(GroupPool(net.group, "max"), conv)
@@ -69,13 +127,17 @@ def pick_pixels(workspace: Workspace, pick_xy_yaw: Tensor) -> tuple[Tensor, Tens
             torch.as_tensor(np.asarray(phi), device=dev))
 
 
-def pick_kernels(query: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, num_angles: int, crop: int) -> Tensor:
+def pick_kernels(query: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, num_angles: int, crop: int,
+                 group: Group | None = None) -> Tensor:
     """The held object's kernels: (B, D, H, W) query features -> (B, K, D, crop, crop) (module docstring).
 
     ``rows`` / ``cols`` (B,): the pick point, continuous pixels; ``pick_angle`` (B,): its map angle,
     rad. Bin ``b``'s kernel samples ``query`` bilinearly at ``p + R(pick_angle - b pi / K) u`` for the
     integer offsets ``u`` of a ``crop x crop`` window centred on ``p`` (``crop`` odd), zeros outside
-    the image, averaged with its half turn (``u -> -u``): the pick angle is defined mod pi.
+    the image, averaged with its half turn (``u -> -u``): the pick angle is defined mod pi. With a
+    ``group`` the ``D`` channels are regular fields of it and each kernel's orientation channels are
+    shifted too, by ``S_j`` for the turn ``j = (b pi / K - pick_angle) n / 2 pi`` group steps, and
+    by ``r^(n/2)`` for the half turn (:func:`shift_orientations`, module docstring).
     """
     if crop < 1 or crop % 2 == 0:
         raise ValueError(f"the place crop must be an odd number of pixels, got {crop!r}")
@@ -95,9 +157,40 @@ def pick_kernels(query: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, 
     grid = grid.reshape(b, num_angles * crop, crop, 2).to(query.dtype)
     k = F.grid_sample(query, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (B, D, K*crop, crop)
     k = k.reshape(b, d, num_angles, crop, crop).transpose(1, 2)
+    if group is not None:
+        steps = -alpha * (group.n / (2 * math.pi))  # the kernel's turn phi_b - phi_pick, in group rotations
+        k = shift_orientations(k, group, steps)
+        # The half turn below is r^(n/2) on the channels too: exact, a group element for even n.
+        return (k + shift_orientations(k.flip(-2, -1), group, torch.full_like(steps, group.n / 2))) / 2
     # A parallel-jaw pick angle is only defined mod pi, and turning it by pi turns the window by pi:
     # the mean of the window and its half turn (u -> -u, both axes flipped) is the same for either.
     return (k + k.flip(-2, -1)) / 2
+
+
+def rotation_permutations(group: Group, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """(n, |G|, |G|): ``P[j] @ v = (rho_reg(r^j) v)``, i.e. ``P[j, h, h'] = [h' == index(r^-j h)]``, one per rotation."""
+    perms = torch.stack([group.regular_permutation((j, 0)) for j in range(group.n)])  # (n, |G|)
+    return F.one_hot(perms, group.order).to(device=device, dtype=dtype)
+
+
+def shift_orientations(k: Tensor, group: Group, steps: Tensor) -> Tensor:
+    """Turn the orientation channels of regular-field kernels (B, K, D |G|, c, c) by ``steps`` (B, K) group rotations.
+
+    ``out[.., f, h] = sum_h' S[h, h'] k[.., f, h']`` with ``S = (1 - t) P[j0] + t P[j0 + 1]``,
+    ``j0 = floor(steps)``, ``t = steps - j0`` (:func:`rotation_permutations`; module docstring): the
+    regular action of ``r^steps`` for whole ``steps``, linear interpolation between the two
+    neighbouring rotations otherwise. Mixes channels only, never pixels.
+    """
+    b, nk, c, h, w = k.shape
+    if c % group.order:
+        raise ValueError(f"{c} kernel channels are not a whole number of {group.name} regular fields (|G| = {group.order})")
+    j0 = torch.floor(steps)
+    t = (steps - j0).to(k.dtype)[..., None, None]
+    j0 = j0.long() % group.n
+    perms = rotation_permutations(group, k.dtype, k.device)
+    mix = (1 - t) * perms[j0] + t * perms[(j0 + 1) % group.n]  # (B, K, |G|, |G|)
+    fields = k.reshape(b, nk, c // group.order, group.order, h, w)
+    return torch.einsum("bkgh,bkfhuv->bkfguv", mix, fields).reshape(b, nk, c, h, w)
 
 
 def correlate(key: Tensor, kernels: Tensor) -> Tensor:
@@ -115,11 +208,16 @@ def correlate(key: Tensor, kernels: Tensor) -> Tensor:
 
 
 def place_outputs(features: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, num_angles: int, crop: int,
-                  feature_dim: int) -> tuple[Tensor, Tensor | None]:
-    """The place network's output (B, 2D (+1), H, W) and the picks -> place logits (B, K, H, W) and height (B, 1, H, W) or None."""
-    key, query = features[:, :feature_dim], features[:, feature_dim : 2 * feature_dim]
-    height = features[:, 2 * feature_dim :] if features.shape[1] > 2 * feature_dim else None
-    return correlate(key, pick_kernels(query, rows, cols, pick_angle, num_angles, crop)), height
+                  feature_dim: int, group: Group | None = None) -> tuple[Tensor, Tensor | None]:
+    """The place network's output (B, 2D (+1), H, W) and the picks -> place logits (B, K, H, W) and height (B, 1, H, W) or None.
+
+    With ``group`` (``place_fields="regular"``) the key and query are ``D`` regular fields each,
+    ``D |G|`` channels, and the correlation's scale is ``sqrt(D |G| crop^2)``.
+    """
+    d = feature_dim * (1 if group is None else group.order)
+    key, query = features[:, :d], features[:, d : 2 * d]
+    height = features[:, 2 * d :] if features.shape[1] > 2 * d else None
+    return correlate(key, pick_kernels(query, rows, cols, pick_angle, num_angles, crop, group)), height
 
 
 def place_height_from_depth(surface_m: Tensor, pick_z_m: Tensor, clearance_m: float) -> Tensor:
@@ -142,6 +240,16 @@ def check_pick_place_values(cfg) -> None:
         raise ValueError(f"policy.place_crop_px must be an odd number of pixels >= 3 (e.g. 17), got {cfg.place_crop_px!r}")
     if not (isinstance(cfg.place_feature_dim, int) and cfg.place_feature_dim >= 1):
         raise ValueError(f"policy.place_feature_dim must be an int >= 1, got {cfg.place_feature_dim!r}")
+    if cfg.place_fields not in PLACE_FIELDS:
+        raise ValueError(f"policy.place_fields must be one of {PLACE_FIELDS}, got {cfg.place_fields!r}")
+    if cfg.place_fields == "regular" and cfg.backbone == "unet":
+        raise ValueError("policy.place_fields=regular correlates a G-CNN's regular fields (one orientation channel per "
+                         "group element); a plain unet has none: use --policy.backbone=C8 (C4, D4, ...) or "
+                         "--policy.place_fields=scalar")
+    if cfg.place_fields == "regular" and from_name(cfg.backbone).n % 2:
+        raise ValueError(f"policy.place_fields=regular averages each kernel with its half turn (a parallel-jaw pick "
+                         f"is defined mod 180 deg), which {cfg.backbone} does not contain: use an even n (C4, C8, D4, "
+                         "...) or --policy.place_fields=scalar")
     for name in ("place_loss_weight", "place_clearance_m"):
         if not (math.isfinite(getattr(cfg, name)) and getattr(cfg, name) >= 0):
             raise ValueError(f"policy.{name} must be finite and >= 0, got {getattr(cfg, name)!r}")
