@@ -133,6 +133,15 @@ def _display_map(map_logits) -> np.ndarray:
     return (m - m.min()) / (np.ptp(m) + 1e-12)
 
 
+def _draw_gripper(ax, workspace: Workspace, xy_m: tuple[float, float], yaw_rad: float, colour: str, prefix: str = "") -> None:
+    """The parallel-jaw gripper of :func:`gripper_segments_px` on ``ax``: two finger bars (gid
+    ``<prefix>finger``) and the dashed closing line (gid ``<prefix>closing``)."""
+    seg = gripper_segments_px(workspace, xy_m, yaw_rad)
+    for bar in seg["fingers"]:
+        ax.plot(bar[:, 1], bar[:, 0], "-", color=colour, lw=2.5, gid=f"{prefix}finger")
+    ax.plot(seg["closing"][:, 1], seg["closing"][:, 0], "--", color=colour, lw=1, gid=f"{prefix}closing")
+
+
 def draw_map_overlay(
     image,
     map_logits,
@@ -159,10 +168,7 @@ def draw_map_overlay(
         for ax in axes[1:]:
             ax.plot(c, r, "x", color="cyan", markersize=10, mew=2)
             if decoded_yaw_rad is not None:
-                seg = gripper_segments_px(workspace, decoded_xy, decoded_yaw_rad)
-                for bar in seg["fingers"]:
-                    ax.plot(bar[:, 1], bar[:, 0], "-", color="cyan", lw=2.5, gid="finger")
-                ax.plot(seg["closing"][:, 1], seg["closing"][:, 0], "--", color="cyan", lw=1, gid="closing")
+                _draw_gripper(ax, workspace, decoded_xy, decoded_yaw_rad, "cyan")
     if true_xy is not None:
         if true_yaw_rad is not None and true_half_size_m is not None:
             box = box_outline_px(workspace, true_xy, true_yaw_rad, true_half_size_m)
@@ -238,11 +244,7 @@ def draw_pick_place_overlay(image, pick_map, place_map, workspace: Workspace, pi
             ax.imshow(_display_map(logits), cmap="viridis", alpha=0.6)
         for name in drawn:
             target, colour = poses[name]
-            xy = (float(target[0]), float(target[1]))
-            seg = gripper_segments_px(workspace, xy, float(target[3]))
-            for bar in seg["fingers"]:
-                ax.plot(bar[:, 1], bar[:, 0], "-", color=colour, lw=2.5, gid=f"{name}_finger")
-            ax.plot(seg["closing"][:, 1], seg["closing"][:, 0], "--", color=colour, lw=1)
+            _draw_gripper(ax, workspace, (float(target[0]), float(target[1])), float(target[3]), colour, prefix=f"{name}_")
         ax.set_title(label, fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
