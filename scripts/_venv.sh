@@ -23,15 +23,20 @@ if [ ! -f "$STAMP" ]; then
   echo "[setup] installing lerobot_policy_eam and its dependencies (first run: a minute or a few)"
   # uv installs the same packages as pip from the same index, several times faster (it links
   # cached wheels instead of unpacking them again); pip does it when uv cannot be installed.
-  # pip's configured constraints (`pip config get global.constraint`) apply to both.
+  # pip's configured constraints (`pip config get global.constraint`) apply to both. Bytecode is
+  # compiled at install, as pip does: with PYTHONDONTWRITEBYTECODE set, a venv without .pyc files
+  # recompiles torch and LeRobot in every process (~25 s instead of ~7 s to import the package).
   constraint="$("$VENV/bin/python" -m pip config get global.constraint 2>/dev/null || true)"
   if "$VENV/bin/python" -m pip install -q uv 2>/dev/null; then
-    "$VENV/bin/python" -m uv pip install -q --python "$VENV/bin/python" ${constraint:+-c "$constraint"} -e "$ROOT[test]"
+    "$VENV/bin/python" -m uv pip install -q --compile-bytecode --python "$VENV/bin/python" ${constraint:+-c "$constraint"} -e "$ROOT[test]"
   else
     "$VENV/bin/python" -m pip install -q -e "$ROOT[test]"
   fi
   touch "$STAMP"
 fi
+# The repository's own modules too (an editable install is not compiled); a second run finds them
+# up to date in a fraction of a second.
+"$VENV/bin/python" -m compileall -q "$ROOT/lerobot_eam" "$ROOT/datasets_gen" "$ROOT/benchmarks" >/dev/null || true
 export PATH="$VENV/bin:$PATH"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export HF_HUB_OFFLINE=1
