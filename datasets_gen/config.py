@@ -38,7 +38,12 @@ VELOCITY_ENV = {"start_pose": "random", "wrist_camera": True, "live_camera": Fal
 # ones those datasets had), so such datasets keep their identity, and with it ``--resume`` and the
 # experiment runner's caches keyed by it.
 # The env's such settings: ``OMITTED_AT_DEFAULT`` in lerobot_eam.envs.configuration.
-LATE_DEFAULTS = {"expert": "grasp"}
+LATE_DEFAULTS = {"expert": "grasp", "record": "tcp"}
+# What the state and action vectors hold (``--record``): ``tcp``, the env's TCP layout
+# (:data:`STATE_NAMES`) and the grasp label; ``joints``, a teleoperated robot's recording: the
+# Panda's joint positions and joint position targets, no grasp label (:mod:`datasets_gen.joints`,
+# the input ``python -m datasets_gen label`` labels).
+RECORDS = ("tcp", "joints")
 
 
 class GenerationError(RuntimeError):
@@ -95,6 +100,13 @@ class GenerationConfig:
         metadata=cli("grasp: EAM's hover-descend-grasp from the parked arm; velocity: straight approaches from a "
                      "random start pose with velocity and stop labels (sets --wrist-camera)", choices=EXPERTS),
     )
+    record: str = field(
+        default="tcp",
+        metadata=cli("tcp: state and action are TCP poses [x, y, z, yaw, gripper] with the grasp_target label; joints: "
+                     "as a teleoperated robot records, the Panda's 7 joint positions + gripper opening (m) and joint "
+                     "position targets + gripper command, no grasp_target (label it with `python -m datasets_gen label`)",
+                     choices=RECORDS),
+    )
 
     def __post_init__(self) -> None:
         if self.expert not in EXPERTS:
@@ -104,6 +116,11 @@ class GenerationConfig:
         if is_pick_place(self.env.task) and self.grasps_per_location != 1:
             raise GenerationError(f"--grasps-per-location must be 1 for --task {self.env.task} (its expert is "
                                   "deterministic given the scene): use --num-locations for more episodes")
+        if self.record not in RECORDS:
+            raise GenerationError(f"--record must be one of {RECORDS}, got {self.record!r}")
+        if self.record == "joints" and (self.expert != "grasp" or is_pick_place(self.env.task)):
+            raise GenerationError("--record joints records grasp demonstrations (--expert grasp, --task grasp) only: "
+                                  "drop --expert / --task, or drop --record joints")
         if self.expert == "velocity":
             self.env = replace(self.env, **VELOCITY_ENV)
         if self.num_locations < 1:
@@ -128,8 +145,9 @@ class GenerationConfig:
         d = asdict(self)
         for k in ("root", "checkpoint_every", "num_locations"):
             d.pop(k)
-        if d["expert"] == LATE_DEFAULTS["expert"]:
-            d.pop("expert")
+        for name, value in LATE_DEFAULTS.items():
+            if d[name] == value:
+                d.pop(name)
         d["env"] = self.env.identity_dict()
         return d
 
@@ -166,7 +184,8 @@ def derive_seed(*parts: int) -> int:
     return int.from_bytes(h[:4], "little")
 
 
-def dataset_features(env_cfg: PandaGraspConfig, video: bool, expert: str = "grasp") -> dict:
+def dataset_features(env_cfg: PandaGraspConfig, video: bool, expert: str = "grasp", record: str = "tcp") -> dict:
+    """The LeRobot features of a dataset of ``env_cfg``'s env, ``expert``'s demonstrations, recorded as ``record``."""
     n = env_cfg.image_size
     img = {"dtype": "video" if video else "image", "shape": (n, n, 3), "names": ["height", "width", "channels"]}
     feats = {image_key(c): dict(img) for c in env_cfg.camera_names}
@@ -177,6 +196,12 @@ def dataset_features(env_cfg: PandaGraspConfig, video: bool, expert: str = "gras
     depth = {"dtype": "image", "shape": (n, n, 1), "names": ["height", "width", "channels"],
              "info": {"is_depth_map": True}}
     feats.update({image_key(c): dict(depth, info=dict(depth["info"])) for c in env_cfg.depth_camera_names})
+    if record == "joints":
+        from datasets_gen.joints import JOINT_ACTION_NAMES, JOINT_STATE_NAMES
+
+        feats["observation.state"] = {"dtype": "float32", "shape": (len(JOINT_STATE_NAMES),), "names": JOINT_STATE_NAMES}
+        feats["action"] = {"dtype": "float32", "shape": (len(JOINT_ACTION_NAMES),), "names": JOINT_ACTION_NAMES}
+        return feats  # no label: what `python -m datasets_gen label` derives
     feats["observation.state"] = {"dtype": "float32", "shape": (TCP_DIM,), "names": STATE_NAMES}
     feats["action"] = {"dtype": "float32", "shape": (TCP_DIM,), "names": STATE_NAMES}
     # Not an observation: the expert's grasp point, the label EAM maps are built from.
@@ -194,6 +219,7 @@ __all__ = [
     "EXPERTS",
     "GRASP_TARGET_KEY",
     "LATE_DEFAULTS",
+    "RECORDS",
     "STATE_NAMES",
     "VELOCITY_ENV",
     "GenerationConfig",

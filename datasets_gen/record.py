@@ -46,6 +46,7 @@ def config_from_record(record: dict, root: Path) -> GenerationConfig:
         repo_id=ident["repo_id"], root=str(root), num_locations=max(1, total // ident["grasps_per_location"]),
         grasps_per_location=ident["grasps_per_location"], seed=ident["seed"], video=ident["video"],
         env=PandaGraspConfig.from_dict(ident["env"]), expert=recorded_expert(record),
+        record=ident.get("record", LATE_DEFAULTS["record"]),
     )
 
 
@@ -64,6 +65,12 @@ VELOCITY_CARD_LINE = (
     "frame within grasping distance of the grasp point), `object_position`, `ee_position` (m): labels, base frame"
 )
 
+JOINTS_CARD_LINE = (
+    "- recorded in joint space (`--record joints`): `observation.state` = 7 Panda joint angles (rad) + gripper opening "
+    "(m), `action` = 7 joint position targets (rad) + gripper command (0 open .. 1 closed); no grasp label "
+    "(`python -m datasets_gen label` derives one)"
+)
+
 
 def write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
     params = {**cfg.identity(), "num_locations": cfg.num_locations}
@@ -80,8 +87,9 @@ def write_card(root: Path, cfg: GenerationConfig, record: dict) -> None:
         f"{record['failed_attempts']} failed expert attempts dropped)",
         f"- task: `{cfg.env.task}`",
         f"- expert: `{cfg.expert}`",
-        f"- features: {', '.join(dataset_features(cfg.env, cfg.video, cfg.expert))}",
-        "- `grasp_target`: [x, y, z, yaw] of the expert's grasp point (base frame, m, rad); a label, not an observation",
+        f"- features: {', '.join(dataset_features(cfg.env, cfg.video, cfg.expert, cfg.record))}",
+        *([JOINTS_CARD_LINE] if cfg.record == "joints" else [
+            "- `grasp_target`: [x, y, z, yaw] of the expert's grasp point (base frame, m, rad); a label, not an observation"]),
         *([PICK_PLACE_CARD_LINE] if is_pick_place(cfg.env.task) else []),
         *([VELOCITY_CARD_LINE] if cfg.expert == "velocity" else []),
         "",

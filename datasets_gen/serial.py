@@ -28,6 +28,7 @@ from datasets_gen.config import (
     dataset_features,
     derive_seed,
 )
+from datasets_gen.joints import complete_joint_action, record_joint_frame
 from datasets_gen.pick_place import record_pick_place
 from datasets_gen.record import recorded_keys, write_card, write_record
 from datasets_gen.root import check_committed, check_record, repair_root, swap_paths
@@ -104,7 +105,7 @@ def _create_empty(root: Path, cfg: GenerationConfig, record: dict) -> None:
 
     new, _, _ = swap_paths(root)
     ds = LeRobotDataset.create(
-        cfg.repo_id, fps=cfg.env.fps, features=dataset_features(cfg.env, cfg.video, cfg.expert), root=new,
+        cfg.repo_id, fps=cfg.env.fps, features=dataset_features(cfg.env, cfg.video, cfg.expert, cfg.record), root=new,
         use_videos=cfg.video, robot_type="panda",
     )
     ds.finalize()
@@ -189,6 +190,7 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
     location_seed = derive_seed(cfg.seed, loc)
     task = env.task
     velocity = cfg.expert == "velocity"
+    joints = cfg.record == "joints"
     for attempt in range(MAX_ATTEMPTS_PER_EPISODE):
         rng = np.random.default_rng(derive_seed(cfg.seed, loc, grasp_idx, attempt))
         expert_cls = VelocityExpert if velocity else ScriptedGraspExpert
@@ -197,9 +199,12 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
 
         def keep(obs, action, info, _frames=frames, _expert=expert):
             frame = {image_key(k): v for k, v in {**obs["pixels"], **obs.get("depth", {})}.items()}
-            frame["observation.state"] = obs["agent_pos"].astype(np.float32)
-            frame["action"] = action.astype(np.float32)
-            frame[GRASP_TARGET_KEY] = _expert.grasp.astype(np.float32)
+            if joints:  # what a teleoperated robot records: no label (datasets_gen.joints)
+                record_joint_frame(frame, _frames, env, action)
+            else:
+                frame["observation.state"] = obs["agent_pos"].astype(np.float32)
+                frame["action"] = action.astype(np.float32)
+                frame[GRASP_TARGET_KEY] = _expert.grasp.astype(np.float32)
             if velocity:
                 frame[OBJECT_POSITION_KEY] = env.target_pose_now()[:3].astype(np.float32)
                 frame[EE_POSITION_KEY] = frame["observation.state"][:3].copy()
@@ -213,6 +218,8 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
             success = expert.path_in_view  # never seen false, but a demonstration must keep it
         if velocity and success:
             _add_velocity_labels(frames, env, grasp, cfg.env.fps)
+        if joints and success:
+            complete_joint_action(frames[-1], env)  # the last step's targets, before the next reset
         if success:
             return frames, {
                 "location": loc,
