@@ -1,4 +1,4 @@
-"""``python -m datasets_gen [generate flags]``, or the sub-commands ``merge``, ``repair``, ``push``.
+"""``python -m datasets_gen [generate flags]``, or the sub-commands ``merge``, ``repair``, ``push``, ``label``.
 
 The generate flags are built from :class:`GenerationConfig`, the env fields of
 :class:`PandaGraspConfig` listed in ``ENV_FLAGS`` and :class:`RunOptions`: each default is the
@@ -85,7 +85,8 @@ def _generate_parser() -> argparse.ArgumentParser:
         prog="python -m datasets_gen",
         description="Record scripted-expert grasp demonstrations (--expert grasp) or the velocity baseline's straight "
         "approaches (--expert velocity) as a LeRobotDataset v3 "
-        "(sub-commands: `merge` combines shards, `repair` rolls back a killed write, `push` publishes a dataset).",
+        "(sub-commands: `merge` combines shards, `repair` rolls back a killed write, `push` publishes a dataset, "
+        "`label` labels a dataset recorded elsewhere).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     options.add_fields(p, GenerationConfig, GENERATION_FLAGS)
@@ -126,6 +127,35 @@ def _push_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _label_parser() -> argparse.ArgumentParser:
+    from datasets_gen.label import LabelOptions
+
+    p = argparse.ArgumentParser(
+        prog="python -m datasets_gen label",
+        description="Bring your own dataset: derive each episode's grasp (x, y, z, yaw) from the TCP at the frame the "
+        "gripper closes (a Cartesian observation.state, or forward kinematics of joint positions through --mjcf) and "
+        "write a new dataset with the top image rectified onto the workspace grid, which EAM trains on "
+        "(docs/camera.md). The source is never modified; episodes without a label are listed with the reason.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    options.add_fields(p, LabelOptions, LabelOptions.__dataclass_fields__)
+    return p
+
+
+def _label(argv: list[str]) -> int:
+    from datasets_gen.label import LabelOptions, label
+
+    a = _label_parser().parse_args(argv)
+    opts = LabelOptions(**options.values(a, LabelOptions, LabelOptions.__dataclass_fields__))
+    record = label(opts, progress=not opts.no_progress)
+    lab = record["label"]
+    for s in lab["skipped"]:
+        print(f"[datasets_gen] not labelled: source episode {s['source_episode']}: {s['reason']}")
+    print(f"[datasets_gen] {record['num_episodes']} of {lab['source_episodes']} episodes labelled at {opts.out} "
+          f"({len(lab['skipped'])} skipped)")
+    return 0
+
+
 def env_error(message: str) -> str:
     """An env config error as the generator's user reads it: ``camera='perspective' (--env.camera=perspective)``
     (``lerobot-eval``'s flag) becomes ``--camera perspective`` and every field of ``ENV_FLAGS`` its flag
@@ -158,6 +188,8 @@ def _generate(argv: list[str]) -> tuple[dict, str]:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
+        if argv and argv[0] == "label":
+            return _label(argv[1:])
         if argv and argv[0] == "push":
             from datasets_gen.push import push
 
