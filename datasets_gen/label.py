@@ -99,7 +99,8 @@ class LabelOptions:
         "comma-separated MJCF joints of the state's first dimensions (default: the state dimensions named after joints)"))
     joint_units: str = field(default="rad", metadata=cli("the state's hinge-joint unit", choices=("rad", "deg")))
     tcp_site: str = field(default="tcp", metadata=cli("the MJCF site at the TCP (its +z the approach axis)"))
-    tcp_offset_m: str = field(default="0,0,0", metadata=cli("the TCP in --tcp-site's frame, 'dx,dy,dz', m"))
+    tcp_offset_m: str = field(default="0,0,0", metadata=cli(
+        "the TCP in --tcp-site's frame, 'dx,dy,dz', m (a negative first value: --tcp-offset-m=-0.01,0,0)"))
     grid_size: int | None = field(default=None, metadata=cli(
         "side of the rectified image = action map, px, a multiple of 16 (default: the source image's side)"))
     rectify_height_m: float | None = field(default=None, metadata=cli(
