@@ -66,7 +66,7 @@ from datasets_gen.root import LockedRoot, swap_paths
 from lerobot_eam.camera_model import CALIBRATE_COMMAND, CalibrationError, load_calibration
 from lerobot_eam.envs.configuration import GENERATION_FILE, OBJECTS, PandaGraspConfig
 from lerobot_eam.envs.features import GRASP_TARGET_KEY, HOME_IMAGE_KEY
-from lerobot_eam.envs.perspective import PERSPECTIVE_FIELDS
+from lerobot_eam.envs.perspective import PERSPECTIVE, PERSPECTIVE_FIELDS, PerspectiveCamera
 from lerobot_eam.envs.schedule import GRIPPER_CLOSED, GRIPPER_OPEN
 
 logger = logging.getLogger(__name__)
@@ -147,8 +147,6 @@ def _source_record(src: Path) -> dict | None:
 def _check_camera(src: Path, src_record: dict | None, camera, opts: LabelOptions) -> None:
     """A generator dataset says which camera recorded it: refuse the orthographic one (its images are the grid
     already, no calibration describes them) and warn when the calibration is of another pose than the recorded one."""
-    from lerobot_eam.envs.perspective import PERSPECTIVE, PerspectiveCamera
-
     env = src_record["identity"]["env"] if src_record else None
     if env is None:
         return
@@ -195,6 +193,8 @@ def _pose_source(info: dict, src_record: dict | None, opts: LabelOptions):
         raise LabelError("the dataset has no observation.state vector: label reads the TCP pose (or the joints) from it")
     dims = cartesian_dims(names)
     if dims is not None:
+        if opts.mjcf is not None:
+            logger.warning("--mjcf %s is not used: observation.state is a Cartesian TCP pose (x, y, z, yaw)", opts.mjcf)
         return CartesianState(dims)
     sim_joints = bool(src_record) and src_record["identity"].get("record") == "joints"
     if opts.mjcf is None and not sim_joints:
