@@ -268,7 +268,7 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
         "--checkpoint-every", "--no-progress", "--workers", "--shard", "--expert",
         "--object-height", "--size-jitter", "--depth-camera", "--live-camera", "--task",
         "--camera", "--camera-x-m", "--camera-y-m", "--camera-z-m", "--camera-tilt-deg", "--camera-pan-deg",
-        "--camera-fov-deg", "--camera-k1", "--camera-k2", "--camera-jitter-m", "--camera-jitter-deg",
+        "--camera-fov-deg", "--camera-k1", "--camera-k2", "--camera-jitter-m", "--camera-jitter-deg", "--record",
     }
     for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
         for f in fields(cls):

@@ -319,7 +319,7 @@ def _generator_help(capsys) -> str:
     from datasets_gen.__main__ import main
 
     out = ""
-    for sub in ([], ["merge"], ["push"], ["repair"]):
+    for sub in ([], ["merge"], ["push"], ["repair"], ["label"]):
         with pytest.raises(SystemExit):
             main([*sub, "--help"])
         out += capsys.readouterr().out
