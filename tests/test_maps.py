@@ -321,3 +321,46 @@ def test_bad_maps_raise():
         decode_pixel(torch.zeros(64))
     with pytest.raises(ValueError, match="not finite"):
         decode_map(WS, torch.full((64, 64), -math.inf))
+
+
+# ---------------------------------------------------------------------------------------------
+# decode smoothing: the grasp at the middle of the region the demonstrations spread over
+# ---------------------------------------------------------------------------------------------
+def _log_gaussian(h: int, w: int, r0: float, c0: float, sigma: float = 1.0) -> torch.Tensor:
+    rr, cc = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    return (-((rr - r0) ** 2 + (cc - c0) ** 2) / (2 * sigma**2)).float()[None, None]
+
+
+def test_smoothing_keeps_a_gaussian_peak_where_it_is_to_a_twentieth_of_a_pixel():
+    from lerobot_eam.policies.eam.decode import smooth_logits
+
+    for r0, c0 in [(20.3, 31.7), (40.5, 12.25), (31.9, 32.1)]:
+        logits = _log_gaussian(64, 64, r0, c0)
+        rows, cols = decode_pixel(smooth_logits(logits, 2.0, "softmax_ce"), subpixel=True)
+        assert abs(float(rows) - r0) < 0.05 and abs(float(cols) - c0) < 0.05
+        assert torch.equal(smooth_logits(logits, 0.0, "softmax_ce"), logits)  # 0: the raw map
+
+
+def test_smoothing_moves_the_decoded_grasp_to_the_middle_of_a_plateau():
+    from lerobot_eam.policies.eam.decode import smooth_logits
+
+    # A trained map over a rectangle's grasp region: flat along 7 px of its long axis, with noise
+    # whose largest value sits near one end; the raw argmax lands there.
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.full((1, 1, 64, 64), -20.0)
+    logits[0, 0, 30, 20:27] = 0.0
+    logits[0, 0, 29, 20:27] = logits[0, 0, 31, 20:27] = -1.0
+    logits[0, 0, 28:33, 20:27] += 0.05 * torch.rand(5, 7, generator=gen)
+    logits[0, 0, 30, 20] = 0.2
+    _, raw = decode_pixel(logits, subpixel=True)
+    _, smoothed = decode_pixel(smooth_logits(logits, 2.0, "softmax_ce"), subpixel=True)
+    assert abs(float(raw) - 23) > 2.5 and abs(float(smoothed) - 23) < 0.5
+
+
+@pytest.mark.parametrize("loss", ["softmax_ce", "peak_l1_mse"])
+def test_smoothing_commutes_with_quarter_turns_and_flips(loss):
+    from lerobot_eam.policies.eam.decode import smooth_logits
+
+    logits = torch.randn(2, 8, 32, 32, generator=torch.Generator().manual_seed(1))
+    for op in (lambda t: torch.rot90(t, 1, (-2, -1)), lambda t: torch.flip(t, (-1,))):
+        torch.testing.assert_close(smooth_logits(op(logits), 1.5, loss), op(smooth_logits(logits, 1.5, loss)), atol=1e-5, rtol=1e-5)

@@ -79,6 +79,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             or ``"l1_mse"`` (thesis Eq. 7.7).
         subpixel: refine the decoded peak to a fraction of a pixel
             (:func:`lerobot_eam.policies.eam.decode.decode_pixel`).
+        decode_smoothing_px: blur the map's scores by a Gaussian of this many pixels before
+            decoding, so the grasp lands at the middle of the grasp region the demonstrations
+            spread over (:func:`lerobot_eam.policies.eam.decode.smooth_logits`); 0 decodes the raw map.
         predict_yaw: decode the grasp yaw from the map's angle axis; ``False`` is the thesis'
             fixed-yaw head (one map, yaw ``grasp_yaw_rad``).
         num_angles: angle bins ``K`` over [0, 180) deg; a G-CNN's rotations must move whole bins
@@ -151,6 +154,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     height_loss_weight: float = 1.0
 
     subpixel: bool = True
+    decode_smoothing_px: float = 0.0
     replan: str = "once"
     grasp_height_m: float = PandaGraspConfig().grasp_height_m
     grasp_yaw_rad: float = 0.0
@@ -212,6 +216,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
                              "it has no effect: drop it or use --policy.head_init=prior")
         if self.map_type not in MAP_KINDS:
             raise ValueError(f"policy.map_type must be one of {MAP_KINDS}, got {self.map_type!r}")
+        if not (math.isfinite(self.decode_smoothing_px) and 0 <= self.decode_smoothing_px <= 8):
+            raise ValueError("policy.decode_smoothing_px must be a number of pixels in [0, 8] (0: no smoothing), "
+                             f"got {self.decode_smoothing_px!r}")
         if not (math.isfinite(self.map_sigma_px) and self.map_sigma_px > 0):
             raise ValueError(f"policy.map_sigma_px must be a positive number of pixels (e.g. 1.0), got {self.map_sigma_px!r}")
         if self.loss not in LOSSES:

@@ -118,6 +118,35 @@ def angle_scores(logits: torch.Tensor, loss: LossKind) -> torch.Tensor:
     return torch.sigmoid(logits)
 
 
+def smooth_logits(logits: torch.Tensor, sigma_px: float, loss: LossKind) -> torch.Tensor:
+    """Map logits (B, K, H, W) whose scores (:func:`angle_scores`) are blurred over the grid by a
+    Gaussian of ``sigma_px`` pixels, each angle bin on its own; ``sigma_px <= 0`` returns ``logits``.
+
+    Why: the expert grasps anywhere in the middle of an object's grasp region, so a trained map's
+    scores form a plateau over that region (a rectangle's is ~5 px long) whose argmax wanders along
+    it; the blurred plateau peaks at its centre. A Gaussian peak keeps its vertex (the blur of a
+    Gaussian is a wider Gaussian at the same place), and the kernel is symmetric under 90-degree
+    turns and flips, so C4 / D4 equivariance of the decoded grasp stays exact. Returned as logits of
+    the same kind (log-probabilities for ``softmax_ce``, logits of the blurred sigmoid otherwise),
+    so :func:`decode_map`, :func:`decode_grasp` and :func:`peak_cells` decode them unchanged.
+    """
+    if sigma_px <= 0:
+        return logits
+    r = max(1, math.ceil(3 * sigma_px))
+    x = torch.arange(-r, r + 1, dtype=torch.float64, device=logits.device)
+    g = torch.exp(-0.5 * (x / sigma_px) ** 2)
+    g = (g / g.sum()).to(torch.float32)
+    scores = angle_scores(logits.float(), loss)
+    b, k, h, w = scores.shape
+    t = scores.reshape(b * k, 1, h, w)
+    t = torch.nn.functional.conv2d(t, g.view(1, 1, 1, -1), padding=(0, r))
+    t = torch.nn.functional.conv2d(t, g.view(1, 1, -1, 1), padding=(r, 0)).reshape(b, k, h, w)
+    tiny = torch.finfo(torch.float32).tiny
+    if loss == "softmax_ce":
+        return torch.log(t.clamp_min(tiny))
+    return torch.logit(t.clamp(tiny, 1 - 1e-7))
+
+
 def decode_grasp(
     workspace: Workspace,
     scores: torch.Tensor,

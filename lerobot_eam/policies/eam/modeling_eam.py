@@ -25,6 +25,7 @@ from .decode import (
     decode_height,
     decode_map,
     peak_cells,
+    smooth_logits,
     yaw_error_rad,
 )
 from .maps import eam_loss, height_loss, make_orientation_targets, make_target_maps, prior_logit
@@ -302,7 +303,8 @@ class EAMPolicy(PickPlaceMixin, PreTrainedPolicy):
         return grasp.to(torch.float32)
 
     def _decode_pose(self, logits: Tensor, depth_m: Tensor | None, height: Tensor | None) -> Tensor:
-        """(B, 4) [x, y, z, yaw], float64: the map's grasp and its height at the argmax pixel."""
+        """(B, 4) [x, y, z, yaw], float64: the (smoothed) map's grasp and its height at its argmax pixel."""
+        logits = smooth_logits(logits, self.config.decode_smoothing_px, self.config.loss)
         grasp = self._decode_logits(logits)
         if self.config.use_depth:
             _, rows, cols = peak_cells(logits)
