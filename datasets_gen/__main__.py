@@ -21,7 +21,7 @@ from lerobot_eam.envs.configuration import OBJECTS, ROTATIONS, PandaGraspConfig
 from lerobot_eam.envs.perspective import CAMERAS
 from lerobot_eam.envs.tasks import TASKS
 
-GENERATION_FLAGS = ("repo_id", "expert", "record", "num_locations", "grasps_per_location", "seed", "video", "checkpoint_every")
+GENERATION_FLAGS = ("repo_id", "expert", "record", "num_locations", "grasps_per_location", "grasp_fraction", "seed", "video", "checkpoint_every")
 # The env fields a dataset is generated with; the other PandaGraspConfig fields keep their defaults.
 ENV_FLAGS = {
     "task": cli("grasp: pick and lift the red object; stack | place | pyramid: pick-and-place tasks (docs/env.md)",

@@ -38,7 +38,7 @@ VELOCITY_ENV = {"start_pose": "random", "wrist_camera": True, "live_camera": Fal
 # ones those datasets had), so such datasets keep their identity, and with it ``--resume`` and the
 # experiment runner's caches keyed by it.
 # The env's such settings: ``OMITTED_AT_DEFAULT`` in lerobot_eam.envs.configuration.
-LATE_DEFAULTS = {"expert": "grasp", "record": "tcp"}
+LATE_DEFAULTS = {"expert": "grasp", "record": "tcp", "grasp_fraction": 0.5}
 # What the state and action vectors hold (``--record``): ``tcp``, the env's TCP layout
 # (:data:`STATE_NAMES`) and the grasp label; ``joints``, a teleoperated robot's recording: the
 # Panda's joint positions and joint position targets, no grasp label (:mod:`datasets_gen.joints`,
@@ -100,6 +100,11 @@ class GenerationConfig:
         metadata=cli("grasp: EAM's hover-descend-grasp from the parked arm; velocity: straight approaches from a "
                      "random start pose with velocity and stop labels (sets --wrist-camera)", choices=EXPERTS),
     )
+    grasp_fraction: float = field(
+        default=0.5,
+        metadata=cli("share of the object's grasp region the expert draws its grasp points from, per axis: 0.5 its "
+                     "inner half (labels spread up to +-2 cm along a rectangle), 0 always its centre"),
+    )
     record: str = field(
         default="tcp",
         metadata=cli("tcp: state and action are TCP poses [x, y, z, yaw, gripper] with the grasp_target label; joints: "
@@ -116,6 +121,11 @@ class GenerationConfig:
         if is_pick_place(self.env.task) and self.grasps_per_location != 1:
             raise GenerationError(f"--grasps-per-location must be 1 for --task {self.env.task} (its expert is "
                                   "deterministic given the scene): use --num-locations for more episodes")
+        if not 0.0 <= self.grasp_fraction <= 1.0:
+            raise GenerationError(f"--grasp-fraction must be in [0, 1] (0: the object's centre), got {self.grasp_fraction}")
+        if is_pick_place(self.env.task) and self.grasp_fraction != LATE_DEFAULTS["grasp_fraction"]:
+            raise GenerationError(f"--grasp-fraction applies to grasp demonstrations: the --task {self.env.task} expert "
+                                  "always grasps the object's centre; drop --grasp-fraction")
         if self.record not in RECORDS:
             raise GenerationError(f"--record must be one of {RECORDS}, got {self.record!r}")
         if self.record == "joints" and (self.expert != "grasp" or is_pick_place(self.env.task)):

@@ -194,7 +194,7 @@ def _run_expert(env: PandaGraspEnv, cfg: GenerationConfig, loc: int, grasp_idx: 
     for attempt in range(MAX_ATTEMPTS_PER_EPISODE):
         rng = np.random.default_rng(derive_seed(cfg.seed, loc, grasp_idx, attempt))
         expert_cls = VelocityExpert if velocity else ScriptedGraspExpert
-        expert = expert_cls(rng, schedule=cfg.env.schedule)
+        expert = expert_cls(rng, schedule=cfg.env.schedule, grasp_fraction=cfg.grasp_fraction)
         frames: list[dict] = []
 
         def keep(obs, action, info, _frames=frames, _expert=expert):

@@ -91,6 +91,22 @@ def test_grasps_of_one_location_share_the_scene_but_not_the_grasp_point(referenc
 
 
 @pytest.mark.slow
+def test_grasp_fraction_0_labels_every_grasp_at_the_object_centre_of_the_same_scenes(reference, tmp_path):
+    """--grasp-fraction 0: the same placements as the default (same seed), each grasped at its centre."""
+    root = tmp_path / "centred"
+    cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, grasps_per_location=2, seed=5, env=ENV,
+                           grasp_fraction=0.0)
+    generate(cfg, progress=False)
+    centred = json.loads((root / GENERATION_FILE).read_text())["episodes"]
+    spread = json.loads((Path(reference) / GENERATION_FILE).read_text())["episodes"][:4]
+    assert [e["target_pose"] for e in centred] == [e["target_pose"] for e in spread]
+    for e in centred:
+        np.testing.assert_allclose(e["grasp_target"][:2], e["target_pose"][:2], atol=2e-6)
+    assert max(np.hypot(*np.subtract(e["grasp_target"][:2], e["target_pose"][:2])) for e in spread) > 2e-3
+    assert "grasp_fraction" in cfg.identity() and "grasp_fraction" not in GenerationConfig(repo_id=REPO, root="x").identity()
+
+
+@pytest.mark.slow
 def test_same_seed_reproduces_identical_actions_and_images(reference, tmp_path):
     root = tmp_path / "again"
     cfg = GenerationConfig(repo_id=REPO, root=str(root), num_locations=2, grasps_per_location=2, seed=5, env=ENV)
@@ -269,6 +285,7 @@ def test_cli_flags_and_defaults_come_from_the_dataclasses():
         "--object-height", "--size-jitter", "--depth-camera", "--live-camera", "--task",
         "--camera", "--camera-x-m", "--camera-y-m", "--camera-z-m", "--camera-tilt-deg", "--camera-pan-deg",
         "--camera-fov-deg", "--camera-k1", "--camera-k2", "--camera-jitter-m", "--camera-jitter-deg", "--record",
+        "--grasp-fraction",
     }
     for cls, names in ((GenerationConfig, GENERATION_FLAGS), (PandaGraspConfig, ENV_FLAGS), (RunOptions, None)):
         for f in fields(cls):
@@ -336,6 +353,8 @@ def test_resume_with_different_parameters_is_refused(reference, capsys):
         (["--region", "middle"], "--region must be one of"),
         (["--distractors", "20"], "--distractors must be"),
         (["--image-size", "4"], "--image-size must be"),
+        (["--grasp-fraction", "1.5"], "--grasp-fraction must be in [0, 1]"),
+        (["--grasp-fraction", "0", "--task", "stack"], "drop --grasp-fraction"),
     ],
 )
 def test_bad_flags_give_clear_errors(tmp_path, capsys, args, match):

@@ -219,3 +219,16 @@ def test_a_loss_curve_config_reports_where_each_curve_is_cut_off(tmp_path):
     assert (exp / "loss_curve.png").stat().st_size > 0
     row = next(line for line in out["table"].read_text().splitlines() if line.startswith("| full / C8 r0 |"))
     assert "| 2000 |" in row and "still falling" in row
+
+
+def test_a_centred_grasp_dataset_is_its_own_cache_entry_and_the_default_keeps_the_old_name(tmp_path):
+    cfg = load_config(CONFIGS / "height.json")
+    paths = ExperimentPaths.of(cfg, tmp_path)
+    spread, centred = generation_config(cfg.dataset("hrand75"), 0, paths), generation_config(cfg.dataset("hrand75c"), 0, paths)
+    assert Path(spread.root).name == "rect_n75_s0_62a0510734"  # the name before the field existed
+    assert (spread.grasp_fraction, centred.grasp_fraction) == (0.5, 0.0)
+    assert Path(centred.root).name != Path(spread.root).name and (centred.env, centred.seed) == (spread.env, spread.seed)
+    data = velocity_config()
+    data["datasets"][0]["grasp_fraction"] = -0.1
+    with pytest.raises(ConfigError, match=r"grasp_fraction must be in \[0, 1\]"):
+        parse_config(data)

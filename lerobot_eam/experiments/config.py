@@ -15,7 +15,7 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
       "eval_batch_size"?: 2,                # lerobot-eval --eval.batch_size
       "evaluate"?: true,                    # false: no lerobot-eval (map analysis only)
       "datasets": [{"name", "label"?, "num_locations", "grasps_per_location"?: 1, "seed"?: 0,
-                    "expert"?: "grasp" | "velocity",
+                    "expert"?: "grasp" | "velocity", "grasp_fraction"?: 0.5 (0: grasp labels at the centre),
                     "env": {PandaGraspConfig fields: object, rotation, region, distractors, ...}}],
       "models": [{"name", "label"?, "policy": "eam" | "act" | "cnn_lstm",
                   "args"?: {--policy.<key>: value, e.g. "backbone": "C8" or "encoder": "C8"},

@@ -94,7 +94,7 @@ def generation_config(spec: DatasetSpec, replicate: int, paths: ExperimentPaths,
     seed = spec.seed + replicate
     probe = GenerationConfig(repo_id="eam_exp/probe", root="", num_locations=spec.num_locations,
                              grasps_per_location=spec.grasps_per_location, seed=seed, env=spec.env,
-                             expert=spec.expert_for(policy))
+                             expert=spec.expert_for(policy), grasp_fraction=spec.grasp_fraction)
     identity = probe.identity()  # holds the expert only when it is not the default one
     identity.pop("repo_id")
     identity["num_locations"] = spec.num_locations

@@ -84,9 +84,12 @@ class DatasetSpec:
     grasps_per_location: int = 1
     seed: int = 0
     expert: str = "grasp"
+    grasp_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         check_name("dataset", self.name)
+        if not 0.0 <= self.grasp_fraction <= 1.0:
+            raise ConfigError(f"grasp_fraction must be in [0, 1] (0: the object's centre), got {self.grasp_fraction!r}")
         if self.expert not in EXPERTS:
             raise ConfigError(f"expert must be one of {EXPERTS}, got {self.expert!r}")
         if self.num_locations < 1:
