@@ -96,16 +96,16 @@ def env_cli_args(env: PandaGraspConfig) -> list[str]:
 
 
 def train_command(policy: str, policy_args: dict, repo_id: str, root: str | Path, output_dir: Path, *, steps: int,
-                  batch_size: int, seed: int, num_workers: int, job_name: str) -> list[str]:
+                  batch_size: int, seed: int, num_workers: int, job_name: str, save_freq: int | None = None) -> list[str]:
     """``lerobot-train --policy.type=<policy> --policy.<k>=<v> ...`` on a local dataset, CPU, no hub, no wandb;
-    the only checkpoint saved is the final one (``checkpoints/last``). Depth, if the dataset has any,
+    a checkpoint every ``save_freq`` steps, by default only the final one (``checkpoints/last``). Depth, if the dataset has any,
     is read in metres (LeRobot's default is millimetres), the unit the env gives evaluations."""
     cmd = [lerobot_bin("lerobot-train"), f"--policy.type={policy}"]
     cmd += [f"--policy.{k}={cli_value(v)}" for k, v in policy_args.items()]
     cmd += [
         f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", "--dataset.depth_output_unit=m",
         f"--output_dir={output_dir}",
-        f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={steps}",
+        f"--steps={steps}", f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}",
         f"--log_freq={max(1, min(100, steps // 4))}", f"--num_workers={num_workers}", f"--seed={seed}",
         "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false", f"--job_name={job_name}",
     ]

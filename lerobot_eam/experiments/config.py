@@ -19,7 +19,8 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
                     "env": {PandaGraspConfig fields: object, rotation, region, distractors, ...}}],
       "models": [{"name", "label"?, "policy": "eam" | "act" | "cnn_lstm",
                   "args"?: {--policy.<key>: value, e.g. "backbone": "C8" or "encoder": "C8"},
-                  "steps" | "epochs", "batch_size"?: 16, "seed"?: 1000, "num_workers"?: 0}],
+                  "steps" | "epochs", "batch_size"?: 16, "seed"?: 1000, "num_workers"?: 0,
+                  "save_every"?: null (--save_freq), "eval_step"?: null (evaluate that step's checkpoint)}],
       "tests": [{"name", "label"?, "env"?: {PandaGraspConfig overrides applied on top of the
                  training dataset's env, e.g. {"rotation": "90"}}, "datasets"?: [names] | null (all)}],
       "thesis"?: [{"dataset", "model", "test", "value" (percent), "source"?,
@@ -181,8 +182,7 @@ class ExperimentConfig:
             dataclasses.replace(d, num_locations=min(d.num_locations, q.num_locations), grasps_per_location=1)
             for d in keep(self.datasets, q.datasets)
         ]
-        models = [dataclasses.replace(m, steps=min(m.steps or q.steps, q.steps), epochs=None,
-                                      batch_size=min(m.batch_size, q.batch_size)) for m in keep(self.models, q.models)]
+        models = [_quick_model(m, q) for m in keep(self.models, q.models)]
         kept = {d.name for d in datasets}
         tests = [dataclasses.replace(t, datasets=t.datasets and [n for n in t.datasets if n in kept])
                  for t in keep(self.tests, q.tests) if t.datasets is None or kept & set(t.datasets)]
@@ -203,5 +203,13 @@ class ExperimentConfig:
             quick_mode=True,
         )
 
+
+
+def _quick_model(m: ModelSpec, q: QuickSpec) -> ModelSpec:
+    """``m`` at the smoke-mode budget; an ``eval_step`` scaled with it (its own checkpoint, saved)."""
+    steps = min(m.steps or q.steps, q.steps)
+    at = None if m.eval_step is None else max(1, m.eval_step * steps // m.steps)
+    return dataclasses.replace(m, steps=steps, epochs=None, batch_size=min(m.batch_size, q.batch_size), eval_step=at,
+                               save_every=None if at is None or at == steps else at)
 
 __all__ = ["ExperimentConfig"]

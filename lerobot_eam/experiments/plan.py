@@ -124,15 +124,26 @@ class TrainPlan:
     train_dir: Path
     cmd: tuple[str, ...]
     seed: int
+    steps: int | None = None
+    eval_step: int | None = None
 
     @property
-    def checkpoint(self) -> Path:
-        """The final checkpoint: never a selected one (thesis protocol)."""
+    def final_checkpoint(self) -> Path:
         return self.train_dir / "checkpoints" / "last" / "pretrained_model"
 
     @property
+    def checkpoint(self) -> Path:
+        """The evaluated checkpoint: the final one (thesis protocol), or the model's ``eval_step`` one,
+        named as ``lerobot-train`` names it; never a selected one."""
+        if self.eval_step is None or self.eval_step == self.steps:
+            return self.final_checkpoint
+        from lerobot.common.train_utils import get_step_identifier
+
+        return self.train_dir / "checkpoints" / get_step_identifier(self.eval_step, self.steps) / "pretrained_model"
+
+    @property
     def complete(self) -> bool:
-        return (self.checkpoint / "model.safetensors").exists()
+        return (self.final_checkpoint / "model.safetensors").exists()
 
 
 def train_steps(model: ModelSpec, gen: GenerationConfig) -> int | None:
@@ -190,6 +201,8 @@ def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: E
     budget = {"steps": model.steps} if model.steps is not None else {"epochs": model.epochs}
     spec = {"dataset": ds_name, "policy": model.policy, "args": _key_args(model), **budget,
             "batch_size": model.batch_size, "seed": seed, "num_workers": model.num_workers}
+    if model.save_every is not None:  # only where set: the keys from before the field stay as they were
+        spec["save_every"] = model.save_every
     arch = model.args.get("backbone", model.args.get("encoder"))
     tag = model.policy + (f"-{arch}" if arch is not None else "")
     name = f"{tag}_{ds_name}_t{seed}_{digest(spec)}"
@@ -197,8 +210,8 @@ def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: E
     steps = train_steps(model, gen)
     cmd = () if steps is None else tuple(train_command(
         model.policy, model.args, gen.repo_id, gen.root, train_dir, steps=steps, batch_size=model.batch_size,
-        seed=seed, num_workers=model.num_workers, job_name=name))
-    return TrainPlan(name=name, train_dir=train_dir, cmd=cmd, seed=seed)
+        seed=seed, num_workers=model.num_workers, job_name=name, save_freq=model.save_every))
+    return TrainPlan(name=name, train_dir=train_dir, cmd=cmd, seed=seed, steps=steps, eval_step=model.eval_step)
 
 
 def unit_inputs(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> tuple[GenerationConfig, TrainPlan, str]:
@@ -217,6 +230,8 @@ def unit_inputs(cfg: ExperimentConfig, unit: Unit, paths: ExperimentPaths) -> tu
     # Added only where they apply: the keys of the configs from before them stay as they were.
     if cfg.latency is not None:
         inputs["latency"] = dataclasses.asdict(cfg.latency)
+    if cfg.model(unit.model).eval_step is not None:
+        inputs["eval_step"] = cfg.model(unit.model).eval_step
     if cfg.model(unit.model).policy == "cnn_lstm":
         inputs["eval_env"] = VELOCITY_EVAL_ENV
     key = digest(inputs)

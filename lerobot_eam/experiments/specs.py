@@ -116,7 +116,10 @@ class ModelSpec:
     dataset's frames (``steps = ceil(total_frames * epochs / batch_size)``,
     :func:`lerobot_eam.policies.cnn_lstm.steps_for_epochs`, fixed once the dataset exists): exactly
     one of the two. The final checkpoint (``checkpoints/last``) is the one evaluated, never a
-    selected one. Replicate ``r`` trains with ``--seed=seed + r``.
+    selected one, unless ``eval_step`` names an earlier one: a learning curve from one training.
+    ``save_every`` (``--save_freq``) keeps a checkpoint every so many steps; models with the same
+    training fields and ``save_every`` share one training (the cache key leaves ``eval_step`` out),
+    each evaluating its own checkpoint. Replicate ``r`` trains with ``--seed=seed + r``.
     """
 
     name: str
@@ -128,9 +131,12 @@ class ModelSpec:
     seed: int = 1000
     num_workers: int = 0
     epochs: int | None = None
+    save_every: int | None = None
+    eval_step: int | None = None
 
     def __post_init__(self) -> None:
         check_name("model", self.name)
+        self._check_checkpoints()
         if self.policy not in POLICIES:
             raise ConfigError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if (self.steps is None) == (self.epochs is None):
@@ -164,6 +170,19 @@ class ModelSpec:
                 "weights are a download, and these machines are offline"
             )
 
+    def _check_checkpoints(self) -> None:
+        if self.save_every is not None and self.save_every < 1:
+            raise ConfigError(f"save_every must be >= 1 step, got {self.save_every}")
+        if self.eval_step is None:
+            return
+        if self.steps is None:
+            raise ConfigError("eval_step needs a steps budget (the checkpoint is named by its step): replace epochs by steps")
+        if not 1 <= self.eval_step <= self.steps:
+            raise ConfigError(f"eval_step must be in [1, steps={self.steps}], got {self.eval_step}")
+        if self.eval_step < self.steps and (self.save_every is None or self.eval_step % self.save_every):
+            raise ConfigError(f"eval_step {self.eval_step} is not a saved checkpoint: set save_every to a divisor of "
+                              f"it (e.g. {self.eval_step}), got save_every={self.save_every}")
+
     @property
     def display(self) -> str:
         return self.label or self.name
@@ -172,7 +191,8 @@ class ModelSpec:
         """The training configuration in one line, as stated under the results table."""
         args = ", ".join(f"{k}={'null' if v is None else v}" for k, v in self.args.items())
         budget = f"{self.steps} steps" if self.steps is not None else f"{self.epochs} epochs (steps_for_epochs of the dataset)"
-        return f"`{self.policy}` ({args}); {budget} x batch {self.batch_size}, final checkpoint"
+        which = "final checkpoint" if self.eval_step in (None, self.steps) else f"checkpoint at step {self.eval_step}"
+        return f"`{self.policy}` ({args}); {budget} x batch {self.batch_size}, {which}"
 
 
 @dataclass

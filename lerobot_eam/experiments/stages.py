@@ -101,6 +101,7 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         "train_machine": meta.get("machine"),
         "seed": plan.seed,
         "steps": next((int(a.split("=", 1)[1]) for a in cmd if a.startswith("--steps=")), None),
+        "eval_step": plan.eval_step,
         "loss_curve": read_loss_curve(log, log_freq) if log_freq else [],
         "reused": reused,
         "log": str(log),
