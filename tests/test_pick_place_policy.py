@@ -174,8 +174,36 @@ def test_regular_place_fields_reload_and_train_and_are_refused_without_a_group(t
     assert make_config(pick_place=True).place_fields == "scalar"  # the default: group-pooled, as before
 
 
-def test_place_map_is_conditioned_on_the_pick():
-    policy = pick_place_policy(head_init="default").eval()
+@pytest.mark.parametrize("backbone", ["C4", "C8", "D4"])
+def test_direct_place_maps_are_exactly_equivariant_at_90_deg(backbone):
+    """place_fields=direct: the pick backbone's kind with the pick marker as a fourth, invariant input channel."""
+    policy = pick_place_policy(size=16, backbone=backbone, head_init="default", depth=1, base_width=1,
+                               place_fields="direct").eval()
+    assert policy.place_net.in_channels == 4
+    assert_maps_equivariant(policy, backbone, pick=False)
+
+
+def test_direct_place_maps_start_flat_train_and_reload(tmp_path):
+    policy = pick_place_policy(size=16, backbone="C4", depth=1, base_width=1, place_fields="direct")
+    images, picks = torch.rand(2, 3, 16, 16), torch.tensor([[0.41, 0.07, 0.02, 0.3], [0.58, -0.12, 0.02, -1.1]])
+    with torch.no_grad():
+        start, height = policy.predict_place(images, picks)
+    assert start.shape == (2, policy.config.num_angles, 16, 16) and height.shape == (2, 1, 16, 16)
+    assert (start - start.mean()).abs().max() < 0.05  # the prior head init: near-flat, like the pick map
+    assert torch.allclose(height, torch.full_like(height, float(height.mean())), atol=0.05)
+    loss, _ = policy.forward({IMG: images, GRASP_TARGET_KEY: picks, PLACE_TARGET_KEY: picks.flip(0)})
+    loss.backward()
+    assert sum(float(p.grad.abs().sum()) for p in policy.place_net.parameters() if p.grad is not None) > 0
+    policy.eval().save_pretrained(tmp_path)
+    loaded = EAMPolicy.from_pretrained(tmp_path).eval()
+    assert loaded.config.place_fields == "direct"
+    with torch.no_grad():
+        assert torch.equal(policy.predict_place(images, picks)[0], loaded.predict_place(images, picks)[0])
+
+
+@pytest.mark.parametrize("place_fields", ["scalar", "direct"])
+def test_place_map_is_conditioned_on_the_pick(place_fields):
+    policy = pick_place_policy(head_init="default", place_fields=place_fields).eval()
     images = torch.rand(1, 3, SIZE, SIZE)
     a, _ = policy.predict_place(images, torch.tensor([[0.4, 0.0, 0.02, 0.0]]))
     b, _ = policy.predict_place(images, torch.tensor([[0.6, 0.1, 0.02, 0.0]]))

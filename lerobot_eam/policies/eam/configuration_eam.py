@@ -111,7 +111,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             and correlated with its ``place_feature_dim`` key features), trained with the true pick
             and weighted by ``place_loss_weight``; the place z is the depth at the place pixel plus
             the pick's z plus ``place_clearance_m`` with ``use_depth``, else a learned channel.
-            ``place_fields``: key / query as ``"scalar"`` (group-pooled) or ``"regular"`` (G-CNN orientation) fields.
+            ``place_fields``: key / query as ``"scalar"`` (group-pooled) or ``"regular"`` (G-CNN orientation) fields, or ``"direct"`` (no correlation: the place orientation map from the image and a pick marker).
             ``select_action`` picks or places by the gripper state (holding: between
             ``holding_gripper_min`` and ``holding_gripper_max``, 0 open .. 1 closed), plays the
             expert's ``pick_place_schedule`` and stops after ``primitives`` primitives (None: read

@@ -21,9 +21,9 @@ from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY, PRIMIT
 
 from .action_head import PickPlaceActor
 from .decode import LEARNED_HEIGHT_UNIT_M, decode_height, peak_cells, values_at_pixels
-from .maps import eam_loss, height_loss, make_orientation_targets
+from .maps import eam_loss, height_loss, make_orientation_targets, prior_logit
 from .overlays import write_overlays
-from .place import make_place_backbone, pick_pixels, place_height_conv, place_height_from_depth, place_outputs
+from .place import make_place_backbone, pick_marker, pick_pixels, place_height_conv, place_height_from_depth, place_outputs
 
 TARGET_KEYS = (GRASP_TARGET_KEY, PLACE_TARGET_KEY)
 
@@ -75,8 +75,11 @@ class PickPlaceMixin:
         self.place_net = make_place_backbone(
             cfg.backbone, in_channels=3 + int(cfg.use_depth), feature_dim=cfg.place_feature_dim,
             height_channel=not cfg.use_depth, fields=cfg.place_fields, base_width=cfg.base_width, depth=cfg.depth, kernel_size=cfg.kernel_size,
-            padding_mode=cfg.padding_mode, antialias=cfg.antialias,
+            padding_mode=cfg.padding_mode, antialias=cfg.antialias, num_angles=cfg.num_angles if cfg.place_fields == "direct" else None,
         )
+        if cfg.place_fields == "direct" and cfg.head_init == "prior":  # the pick map's start: flat at the best constant
+            self.place_net.init_head(bias=prior_logit(self.workspace, cfg.map_type, cfg.loss, cfg.num_angles, cfg.angle_target,
+                                                      cfg.grasp_yaw_period_rad, cfg.map_sigma_px), weight_std=cfg.head_init_std)
         if not cfg.use_depth:  # start the learned release height flat at the grasp height
             conv = place_height_conv(self.place_net)
             with torch.no_grad():
@@ -143,6 +146,9 @@ class PickPlaceMixin:
         """Place logits (B, K, H, W) and the learned release height (B, 1, H, W) or None, given the network input and picks (B, 4)."""
         rows, cols, phi = pick_pixels(self.workspace, picks[:, [0, 1, 3]])
         net = self.place_net if self.training else self._exported(self.place_net)
+        if self.config.place_fields == "direct":
+            out = net(torch.cat([x, pick_marker(rows, cols, *x.shape[-2:]).to(x)], dim=1))
+            return (out, None) if self.config.use_depth else (out[:, :-1], out[:, -1:])
         group = self.place_net.group if self.config.place_fields == "regular" else None  # None: scalar fields
         return place_outputs(net(x), rows, cols, phi, self.config.num_angles, self.config.place_crop_px,
                              self.config.place_feature_dim, group)

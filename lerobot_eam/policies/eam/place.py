@@ -47,6 +47,15 @@ or a mirror of the scene still moves the whole place map exactly: the sum over `
 ``key . kernel`` only relabels its terms. The half-turn mean turns the channels by ``r^(n/2)``, a
 group element for even ``n`` (exact; an odd ``n`` has no half turn, and :func:`check_pick_place_values`
 refuses it). A plain ``unet`` has no orientation channels: ``regular`` is refused there.
+
+Direct maps (``place_fields="direct"``): no key, query or correlation. The place network is a
+second network of the pick backbone's kind, with the pick map's own head (``K`` angle maps, the
+learned height last without depth). It reads the top image and one more channel that marks the
+pick: a Gaussian of 1 px around the pick pixel (:func:`pick_marker`). That says *which* object is
+held; *how* it is held is the pick map's convention: the expert grasps every object aligned with
+its faces, so the place angle is the target's orientation (mod the held object's symmetry), read by
+the backbone's angle channels exactly as the pick angle is read. The marker is an invariant scalar
+field, so with a C_n / D_n backbone the place map moves like the pick map, exactly at quarter turns.
 """
 
 from __future__ import annotations
@@ -62,7 +71,9 @@ from lerobot_eam.backbones import EAMBackbone, Group, GroupConv, GroupPool, from
 from lerobot_eam.workspace import Workspace
 
 # What the key and query features are (module docstring): group-pooled scalars or regular fields.
-PLACE_FIELDS = ("scalar", "regular")
+PLACE_FIELDS = ("scalar", "regular", "direct")
+# Width of the pick marker of direct place maps, pixels (the pick map's Gaussian target's).
+PICK_MARKER_SIGMA_PX = 1.0
 
 
 class RegularPlaceHead(nn.Module):
@@ -81,13 +92,15 @@ class RegularPlaceHead(nn.Module):
 def place_height_conv(net: EAMBackbone) -> nn.Conv2d:
     """The 1x1 conv whose last output channel is the place network's learned height."""
     head = net.head
+    if net.height_channel:  # a direct place map: the pick backbone's own height head
+        return net.height_head if isinstance(net.height_head, nn.Conv2d) else net.height_head[-1]
     if isinstance(head, RegularPlaceHead):
         return head.height[-1]
     return head if isinstance(head, nn.Conv2d) else head[-1]
 
 
 def make_place_backbone(name: str, in_channels: int, feature_dim: int, height_channel: bool, fields: str = "scalar",
-                        **kwargs) -> EAMBackbone:
+                        num_angles: int | None = None, **kwargs) -> EAMBackbone:
     """The place network: a UNet like the pick backbone whose head gives ``2 * feature_dim`` (+1) feature maps.
 
     ``fields="scalar"``: channels ``[0, D)`` are the key, ``[D, 2D)`` the query features, and with
@@ -95,11 +108,16 @@ def make_place_backbone(name: str, in_channels: int, feature_dim: int, height_ch
     :data:`~lerobot_eam.policies.eam.decode.LEARNED_HEIGHT_UNIT_M`; a G-CNN's head pools the group axis
     first (invariant scalars: they turn with the scene like an image). ``fields="regular"`` (G-CNN
     only): ``[0, D |G|)`` key and ``[D |G|, 2 D |G|)`` query regular fields (module docstring), the
-    height channel still an invariant scalar. ``kwargs`` are
-    :func:`~lerobot_eam.backbones.make_backbone`'s (no ``num_angles``).
+    height channel still an invariant scalar. ``fields="direct"``: the pick backbone with ``num_angles``
+    angle maps (and the height last), reading ``in_channels`` + 1 channels (the pick marker last).
+    ``kwargs`` are :func:`~lerobot_eam.backbones.make_backbone`'s.
     """
     if fields not in PLACE_FIELDS:
         raise ValueError(f"place fields must be one of {PLACE_FIELDS}, got {fields!r}")
+    if fields == "direct":
+        if num_angles is None:
+            raise ValueError("direct place maps are orientation maps: give num_angles")
+        return make_backbone(name, in_channels=in_channels + 1, num_angles=num_angles, height_channel=height_channel, **kwargs)
     net = make_backbone(name, in_channels=in_channels, num_angles=None, **kwargs)
     if fields == "regular":
         if net.group is None:
@@ -125,6 +143,14 @@ def pick_pixels(workspace: Workspace, pick_xy_yaw: Tensor) -> tuple[Tensor, Tens
     dev = pick_xy_yaw.device
     return (torch.as_tensor(np.asarray(rows), device=dev), torch.as_tensor(np.asarray(cols), device=dev),
             torch.as_tensor(np.asarray(phi), device=dev))
+
+
+def pick_marker(rows: Tensor, cols: Tensor, height_px: int, width_px: int) -> Tensor:
+    """(B, 1, H, W) float64: a unit-peak Gaussian of :data:`PICK_MARKER_SIGMA_PX` at each pick's continuous pixel."""
+    r = torch.arange(height_px, dtype=torch.float64, device=rows.device)[None, :, None]
+    c = torch.arange(width_px, dtype=torch.float64, device=rows.device)[None, None, :]
+    d2 = (r - rows.double()[:, None, None]) ** 2 + (c - cols.double()[:, None, None]) ** 2
+    return torch.exp(-d2 / (2 * PICK_MARKER_SIGMA_PX**2))[:, None]
 
 
 def pick_kernels(query: Tensor, rows: Tensor, cols: Tensor, pick_angle: Tensor, num_angles: int, crop: int,
