@@ -282,6 +282,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     lines += [f"- **{d.display}**: {d.num_locations} locations x {d.grasps_per_location} grasp(s), env `{json.dumps(env_fields(d.env))}`, "
               f"seeds {d.seed}..{d.seed + cfg.replicates - 1}" + ("" if d.expert == "grasp" else
               f"; `--expert {d.expert}` demonstrations for the cnn_lstm models, the grasp expert's of the same placements for the others")
+              + ("" if d.grasp_fraction == 0.5 else f"; expert grasp points from `--grasp-fraction {d.grasp_fraction:g}` of the grasp region")
               for d in cfg.datasets]
     notes = list(cfg.notes)
     yaw_judged = [r["yaw_err_deg"]["n"] > 0 for r in rows if r["is_reached"]["n"]]
