@@ -27,7 +27,7 @@ import torch
 from train_decode_error import home_images
 
 import lerobot_eam  # noqa: F401  (registers `eam`)
-from lerobot_eam.experiments.store import machine_info, machine_kind
+from lerobot_eam.experiments.store import emit_record, machine_info, machine_kind
 from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
 
 
@@ -63,10 +63,7 @@ def main() -> None:
                    "along_mm_median_abs": round(float(np.median(np.abs(along))) * 1000, 1),
                    "across_mm_median_abs": round(float(np.median(np.abs(across))) * 1000, 1),
                    "decode_ms_batch1": round(ms, 1)}
-            print(json.dumps(row), flush=True)
-            if args.json_out:
-                with open(args.json_out, "a") as f:
-                    f.write(json.dumps(row) + "\n")
+            emit_record(row, args.json_out)
 
 
 if __name__ == "__main__":

@@ -42,7 +42,6 @@ Translation test (trained on the lower 20 % strip, tested on the whole workspace
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -55,7 +54,7 @@ from lerobot.utils.random_utils import set_seed
 
 import lerobot_eam  # noqa: F401  (registers `eam`)
 from lerobot_eam.envs.features import HOME_DEPTH_KEY, HOME_IMAGE_KEY
-from lerobot_eam.experiments.store import machine_info, machine_kind
+from lerobot_eam.experiments.store import emit_record, machine_info, machine_kind
 from lerobot_eam.policies.eam.configuration_eam import EAMConfig
 from lerobot_eam.policies.eam.modeling_eam import NO_PEAK_DECODE_ERROR_MM, NO_PEAK_WINDOW_BATCHES
 
@@ -213,10 +212,7 @@ def main() -> None:
         np.savez_compressed(args.save_maps, images=imgs[HOME_IMAGE_KEY].numpy(), label_xy_m=acts[:, :2].numpy(), decoded_xy_m=xy.numpy(),
                             maps=maps.numpy())
     record["wall_s"] = round(time.time() - t0)
-    print(json.dumps(record))
-    if args.json_out:
-        with open(args.json_out, "a") as f:
-            f.write(json.dumps(record) + "\n")
+    emit_record(record, args.json_out)
 
 
 if __name__ == "__main__":

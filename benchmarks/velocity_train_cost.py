@@ -30,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from lerobot_eam.experiments.store import machine_info, machine_kind
+from lerobot_eam.experiments.store import emit_record, machine_info, machine_kind
 
 TIMING = re.compile(r"step:(\d+) .*?updt_s:([0-9.]+) data_s:([0-9.]+)")
 
@@ -86,10 +86,7 @@ def main() -> None:
                    "ratio_to_baseline": round(per_step / baseline[encoder], 2), "wall_s": round(wall, 1),
                    "estimates_h": {name: round(math.ceil(eps * frames_per_episode * args.epochs / args.batch_size)
                                                * per_step / 3600, 2) for name, eps in cells.items()}}
-            print(json.dumps(row), flush=True)
-            if args.json_out:
-                with open(args.json_out, "a") as f:
-                    f.write(json.dumps(row) + "\n")
+            emit_record(row, args.json_out)
 
 
 if __name__ == "__main__":

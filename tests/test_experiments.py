@@ -568,3 +568,24 @@ def test_wall_time_counts_only_invocations_that_wrote_the_current_runs():
 def test_run_compute_sums_training_and_every_evaluation():
     run = {"model": {"train_s": 180.0, "reused": True}, "tests": {"a": {"eval_s": 20.5}, "b": {"eval_s": None}}}
     assert run_compute_s(run) == 200.5
+
+
+def test_published_records_hold_no_machine_path_even_through_a_symlinked_cache(tmp_path):
+    from lerobot_eam.experiments.archive import archive_records
+
+    cfg = parse_config(tiny_config())
+    shared_elsewhere = tmp_path / "elsewhere" / "_shared"
+    (shared_elsewhere / "train" / "t1").mkdir(parents=True)
+    out = tmp_path / "results"
+    (out / "tiny" / "runs").mkdir(parents=True)
+    (out / "_shared").symlink_to(shared_elsewhere)  # a cache shared with another results root
+    record = {"model": {"checkpoint": str(out / "_shared" / "train" / "t1"),
+                        "checkpoint_resolved": str((out / "_shared" / "train" / "t1").resolve())},
+              "runs_dir": str((out / "tiny" / "runs").resolve())}
+    write_json(out / "tiny" / "runs" / "rect2__unet__r0.json", record)
+    dst = archive_records(cfg, out / "tiny", docs_root=tmp_path / "docs")
+    text = (dst / "runs" / "rect2__unet__r0.json").read_text()
+    assert str(tmp_path) not in text
+    published = json.loads(text)
+    assert published["model"] == {"checkpoint": "results/_shared/train/t1", "checkpoint_resolved": "results/_shared/train/t1"}
+    assert published["runs_dir"] == "results/tiny/runs"

@@ -76,18 +76,28 @@ def restore_records(cfg: ExperimentConfig, exp_dir: str | Path, docs_root: str |
     return restored
 
 
+def _portable(text: str, exp_dir: Path) -> str:
+    """``text`` with the machine's cache paths made relative to the results root (``results/...``).
+
+    A results root whose cache folder is a symlink (a cache shared between results roots) also has
+    records holding the link's resolved target; those become ``results/<link name>/...`` as well.
+    """
+    out = exp_dir.resolve().parent
+    for link in sorted(p for p in out.iterdir() if p.is_symlink()):
+        text = text.replace(str(link.resolve()), f"results/{link.name}")
+    return text.replace(str(out), "results")
+
+
 def archive_records(cfg: ExperimentConfig, exp_dir: str | Path, docs_root: str | Path = DOCS_RESULTS) -> Path:
     """Replace ``docs/results/<name>/records`` with ``exp_dir``'s run records, manifest and timing analysis."""
     exp_dir, dst = Path(exp_dir), records_dir(cfg, docs_root)
     if dst.exists():
         shutil.rmtree(dst)
     (dst / "runs").mkdir(parents=True)
-    # Cache paths are kept for reference, relative to the results root: the machine's is no one else's.
-    root = str(exp_dir.resolve().parent)
     for record in sorted((exp_dir / "runs").glob("*.json")):
-        (dst / "runs" / record.name).write_text(record.read_text().replace(root, "results"))
+        (dst / "runs" / record.name).write_text(_portable(record.read_text(), exp_dir))
     if (exp_dir / MANIFEST).exists():
-        (dst / MANIFEST).write_text((exp_dir / MANIFEST).read_text().replace(root, "results"))
+        (dst / MANIFEST).write_text(_portable((exp_dir / MANIFEST).read_text(), exp_dir))
     for name in ANALYSES:
         if (exp_dir / "analysis" / name).exists():
             shutil.copy2(exp_dir / "analysis" / name, dst / name)

@@ -32,6 +32,15 @@ def read_json(path: Path) -> dict | None:
         return None
 
 
+def emit_record(record: dict, jsonl_path: str | Path | None = None) -> None:
+    """Print ``record`` as one JSON line and, with ``jsonl_path``, append the same line there (a benchmark's records)."""
+    line = json.dumps(record)
+    print(line, flush=True)
+    if jsonl_path:
+        with open(jsonl_path, "a") as f:
+            f.write(line + "\n")
+
+
 @contextlib.contextmanager
 def locked(lock_dir: Path, name: str):
     """An exclusive inter-process lock on a cache entry (released when the process dies)."""
@@ -99,7 +108,7 @@ def merge_invocations(*lists: list[dict]) -> list[dict]:
     return sorted(latest.values(), key=lambda i: i.get("started_at") or "")
 
 
-__all__ = ["digest", "invocation_key", "locked", "machine_info", "merge_invocations", "read_json", "threads_per_job",
+__all__ = ["digest", "emit_record", "invocation_key", "locked", "machine_info", "merge_invocations", "read_json", "threads_per_job",
            "write_json"]
 
 

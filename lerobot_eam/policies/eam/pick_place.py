@@ -23,7 +23,14 @@ from .action_head import PickPlaceActor
 from .decode import LEARNED_HEIGHT_UNIT_M, decode_height, peak_cells, values_at_pixels
 from .maps import eam_loss, height_loss, make_orientation_targets, prior_logit
 from .overlays import write_overlays
-from .place import make_place_backbone, pick_marker, pick_pixels, place_height_conv, place_height_from_depth, place_outputs
+from .place import (
+    make_place_backbone,
+    pick_marker,
+    pick_pixels,
+    place_height_conv,
+    place_height_from_depth,
+    place_outputs,
+)
 
 TARGET_KEYS = (GRASP_TARGET_KEY, PLACE_TARGET_KEY)
 
