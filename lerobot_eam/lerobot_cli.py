@@ -198,6 +198,9 @@ YAW_ERROR_KEYS = ("yaw_error_deg", "cmd_yaw_error_deg")
 # Per-episode height errors, millimetres: |TCP z - the object's grasp height| and the same for the
 # commanded z, at the close. Not required of a cached evaluation (logs from before them stay valid).
 HEIGHT_ERROR_KEYS = ("height_error_mm", "cmd_height_error_mm")
+# Per released primitive of a pick-and-place episode: the placed object at rest against its nearest
+# goal slot, centre distance in mm and yaw error in degrees (the episode log's ``primitives``).
+PLACE_ERROR_KEYS = ("place_error_mm", "place_yaw_error_deg")
 
 
 def _median_or_none(values: list | None) -> float | None:
@@ -270,15 +273,20 @@ def eval_metrics(eval_dir: Path, episodes: list[dict]) -> dict:
 def pick_place_metrics(episodes: list[dict]) -> dict:
     """Per-step rates of pick-and-place episodes (logs with a pick-and-place ``task``), percent of the
     task's primitives: ``picks_lifted_pct`` (picks lifted, at most one a primitive) and
-    ``places_ok_pct`` (the most goal slots filled at once); ``{}`` for grasp episodes."""
+    ``places_ok_pct`` (the most goal slots filled at once); and, listed over every released
+    primitive of the episodes in order, :data:`PLACE_ERROR_KEYS` (the released object at rest
+    against its nearest slot, mm and degrees; empty for logs from before they were logged).
+    ``{}`` for grasp episodes."""
     from lerobot_eam.envs.tasks import PRIMITIVES
 
     if not episodes or not all(r.get("task") in PRIMITIVES for r in episodes):
         return {}
     per = [PRIMITIVES[r["task"]] for r in episodes]
+    released = [p for r in episodes for p in r.get("primitives", []) if "place_error_mm" in p]
     return {
         "picks_lifted_pct": 100.0 * float(np.mean([min(r["picks_lifted"], k) / k for r, k in zip(episodes, per, strict=True)])),
         "places_ok_pct": 100.0 * float(np.mean([r["max_places_ok"] / k for r, k in zip(episodes, per, strict=True)])),
+        **{k: [float(p[k]) for p in released] for k in PLACE_ERROR_KEYS},
     }
 
 
@@ -318,6 +326,7 @@ def compose_overlays(eval_dir: Path, episodes: list[dict], workspace: Workspace,
 __all__ = [
     "EVAL_SEED",
     "HEIGHT_ERROR_KEYS",
+    "PLACE_ERROR_KEYS",
     "YAW_ERROR_KEYS",
     "REPO_ROOT",
     "cli_value",

@@ -492,6 +492,26 @@ def test_height_errors_of_objects_of_varied_height_get_columns_and_a_plot(tmp_pa
     assert not (tmp_path / "fixed" / "height_errors.png").exists()
 
 
+def test_place_errors_of_a_pick_place_experiment_get_their_own_pooled_table(tmp_path):
+    data = tiny_config("stack")
+    data["datasets"][0]["env"] = {"task": "stack", "rotation": "random"}
+    data["thesis"] = []
+    cfg = parse_config(data)
+    exp = tmp_path / "stack"
+    (exp / "runs").mkdir(parents=True)
+    for k, (mm, deg) in enumerate([([2.0, 4.0], [1.0, 3.0]), ([30.0], [12.0])]):
+        run = _synthetic_run(k, 90.0, 80.0, 100.0)
+        run["tests"]["vertical"].update({"place_error_mm": mm, "place_yaw_error_deg": deg})
+        (exp / "runs" / f"{run['run_id']}.json").write_text(json.dumps(run))
+    (pooled,) = pooled_errors(cfg, load_runs(exp))
+    assert pooled["place_err_mm"]["n"] == 3 and pooled["place_err_mm"]["median"] == 4.0
+    assert pooled["place_yaw_err_deg"]["median"] == 3.0 and pooled["yaw_err_deg"] is None
+    write_report(cfg, exp)
+    table = (exp / "table.md").read_text()
+    assert "Place errors per released object" in table and "Errors at the close" not in table
+    assert "| 4.0 (24.8) | 3 | 3.0 (10.2) | 3 |" in table  # p90 of [2, 4, 30] and of [1, 3, 12]
+
+
 def test_summarize_ignores_unmeasured_values():
     assert summarize([None, 3.0])["n"] == 1
     assert summarize([])["mean"] is None

@@ -207,5 +207,18 @@ def test_pick_place_rates_count_each_primitive_once_and_grasp_logs_have_none():
     rates = pick_place_metrics(pyramid)
     assert rates["picks_lifted_pct"] == pytest.approx(100 * (1 + 1 / 3) / 2)
     assert rates["places_ok_pct"] == pytest.approx(100 * (2 / 3 + 0) / 2)
+    assert rates["place_error_mm"] == [] == rates["place_yaw_error_deg"]  # logs from before place errors
     assert pick_place_metrics([{"task": "grasp", "is_success": True}]) == {}
     assert pick_place_metrics([{"is_success": True}]) == {}  # logs from before tasks existed
+
+
+def test_place_errors_list_every_released_primitive_in_order_and_skip_the_unreleased():
+    from lerobot_eam.lerobot_cli import pick_place_metrics
+
+    released = {"lifted": True, "places_ok": 1, "place_error_mm": 3.5, "place_yaw_error_deg": 2.0}
+    stacks = [{"task": "stack", "picks_lifted": 1, "max_places_ok": 1, "primitives": [released, {"lifted": False, "places_ok": 0}]},
+              {"task": "stack", "picks_lifted": 0, "max_places_ok": 0, "primitives": [{"lifted": False, "places_ok": 0}]},
+              {"task": "stack", "picks_lifted": 1, "max_places_ok": 0,
+               "primitives": [{**released, "places_ok": 0, "place_error_mm": 40.0, "place_yaw_error_deg": 12.0}]}]
+    m = pick_place_metrics(stacks)
+    assert m["place_error_mm"] == [3.5, 40.0] and m["place_yaw_error_deg"] == [2.0, 12.0]

@@ -12,7 +12,7 @@ from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.lerobot_env import EamPandaEnvConfig
 from lerobot_eam.envs.pick_place import PickPlaceEnv
 from lerobot_eam.envs.schedule import PickPlaceSchedule
-from lerobot_eam.envs.tasks import TASKS
+from lerobot_eam.envs.tasks import PLACE_TOLERANCE_M, PLACE_YAW_TOLERANCE_DEG, TASKS
 from lerobot_eam.pick_place_expert import PickPlaceExpert, run_pick_place_episode
 
 
@@ -71,7 +71,21 @@ def test_step_counts_and_the_episode_log_report_picks_and_places(stack_run):
     info = stack_run["info"]
     assert (info["primitive"], info["picks_lifted"], info["places_ok"], info["num_primitives"]) == (1, 1, 1, 1)
     (line,) = stack_run["log"]
-    assert line["task"] == "stack" and line["is_success"] and line["primitives"][0] == {"lifted": True, "places_ok": 1}
+    assert line["task"] == "stack" and line["is_success"]
+    first = line["primitives"][0]
+    assert (first["lifted"], first["places_ok"]) == (True, 1)
+    assert "place_error_mm" not in line["primitives"][1]  # the unstarted primitive placed nothing
+
+
+def test_the_log_gives_each_release_the_placed_objects_rest_error_to_its_slot(stack_run):
+    env, first = stack_run["env"], stack_run["log"][0]["primitives"][0]
+    (slot,) = env.slots()
+    red = env.object_pose_now(0)  # the cube the expert moved, at rest after the release
+    error_mm = 1000 * np.hypot(*(red[:2] - slot.xyz[:2]))
+    yaw_deg = np.degrees(abs((red[3] - slot.yaw + slot.period_rad / 2) % slot.period_rad - slot.period_rad / 2))
+    assert first["place_error_mm"] == pytest.approx(error_mm, abs=0.01)
+    assert first["place_yaw_error_deg"] == pytest.approx(yaw_deg, abs=0.01)
+    assert first["place_error_mm"] <= 1000 * PLACE_TOLERANCE_M and first["place_yaw_error_deg"] <= PLACE_YAW_TOLERANCE_DEG
 
 
 def test_the_home_view_is_re_rendered_after_the_release_without_the_arm(stack_run):
@@ -93,3 +107,28 @@ def test_each_tasks_expert_succeeds_on_95_percent_of_seeded_scenes(task):
     env = PickPlaceEnv(task=task, rotation="random", live_camera=False, terminate_on_success=False)
     wins = sum(run_pick_place_episode(env, PickPlaceExpert(), seed)[0] for seed in range(EXPERT_SCENES))
     assert wins >= 0.95 * EXPERT_SCENES, f"{task}: {wins} / {EXPERT_SCENES}"
+
+
+def _cube(x_m: float, z_m: float, yaw_rad: float = 0.0):
+    from lerobot_eam.envs.task_outcome import ObjectState
+
+    return ObjectState(xyz=np.array([x_m, 0.0, z_m]), yaw=yaw_rad, up_cos=1.0, speed_m_s=0.0, touched=False)
+
+
+def test_only_a_release_of_a_lifted_object_gets_a_place_error():
+    from lerobot_eam.envs.task_outcome import PickPlaceOutcome, Slot
+
+    slots, out = [Slot(np.array([0.5, 0.0, 0.06]), 0.0, np.pi / 2)], PickPlaceOutcome(num_slots=1)
+
+    def step(cube, tcp_z_m, closed, gripper_open):
+        return out.update([cube], slots, [0], np.array([cube.xyz[0], 0.0, tcp_z_m]), closed, gripper_open, 0.05, 10)
+
+    on_table = _cube(0.3, 0.02)
+    step(on_table, 0.02, True, False)  # a close that lifts nothing, then a release
+    assert step(on_table, 0.02, False, True) and "place_error_mm" not in out.primitives[0]
+    step(on_table, 0.02, True, False)  # a pick that lifts, carried to the slot 4 mm off and turned 3 deg
+    step(_cube(0.3, 0.10), 0.10, True, False)
+    placed = _cube(0.504, 0.06, np.radians(93.0))  # a quarter turn is the cube's symmetry
+    assert step(placed, 0.06, False, True)
+    assert out.primitives[1]["lifted"] and out.primitives[1]["places_ok"] == 1
+    assert out.primitives[1]["place_error_mm"] == pytest.approx(4.0) and out.primitives[1]["place_yaw_error_deg"] == pytest.approx(3.0)

@@ -22,7 +22,7 @@ from lerobot_eam.envs.metrics import yaw_from_quat
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
 from lerobot_eam.envs.placement import MIN_OBJECT_GAP_M, PLACEMENT_TRIES, footprint_half_extent, sample_target_yaw
 from lerobot_eam.envs.scene import TABLE_TOP_Z_M
-from lerobot_eam.envs.task_outcome import ObjectState, PickPlaceOutcome, Slot, slots_filled, stable_steps_needed
+from lerobot_eam.envs.task_outcome import ObjectState, PickPlaceOutcome, Slot, stable_steps_needed
 from lerobot_eam.envs.tasks import (
     GRASP_TASK,
     PATCH_THICKNESS_M,
@@ -194,8 +194,8 @@ class PickPlaceEnv(PandaGraspEnv):
         obs, _, _, truncated, _ = super().step(action)
         closed = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[4], 0.0, 1.0)) >= 0.5
         states = self._object_states()
-        filled = slots_filled(states, self.slots(), self.slot_fillers())
-        released = self._task_outcome.update(states, filled, self.data.site_xpos[self._tcp_site].copy(), closed,
+        released = self._task_outcome.update(states, self.slots(), self.slot_fillers(),
+                                             self.data.site_xpos[self._tcp_site].copy(), closed,
                                              float(self.tcp_state()[4]) <= GRIPPER_OPEN_STATE,
                                              self.config.success_lift_m, self._stable_needed)
         if released and self.config.home_camera:

@@ -66,6 +66,14 @@ def in_slot(obj: ObjectState, slot: Slot) -> bool:
     )
 
 
+def place_error(obj: ObjectState, slots: list[Slot]) -> tuple[float, float]:
+    """How far ``obj`` rests from the slot nearest to it: the centres' horizontal distance (mm) and
+    the yaw error (degrees, modulo the slot's period)."""
+    dist_m = [math.hypot(*(obj.xyz[:2] - s.xyz[:2])) for s in slots]
+    j = int(np.argmin(dist_m))
+    return 1000.0 * dist_m[j], yaw_error_deg(obj.yaw, slots[j].yaw, slots[j].period_rad)
+
+
 def slots_filled(objects: list[ObjectState], slots: list[Slot], fillers: list[int]) -> int:
     """The most slots filled at once by distinct objects of ``fillers`` (indices into ``objects``),
     any object in any slot."""
@@ -90,8 +98,11 @@ class PickPlaceOutcome:
         stable_steps: consecutive steps with every slot filled, the gripper told open and the TCP
             :data:`TCP_AWAY_M` from every object; ``is_success`` once they last :data:`STABLE_S`.
         ever_success: ``is_success`` held at some step.
-        primitives: per primitive, ``lifted`` (its pick lifted an object) and ``places_ok`` (the
-            most slots filled between its release and the next close).
+        primitives: per primitive, ``lifted`` (its pick lifted an object), ``places_ok`` (the
+            most slots filled between its release and the next close) and, once a lifted object is
+            released, ``place_error_mm`` / ``place_yaw_error_deg``: :func:`place_error` of that
+            object (the filler nearest the TCP at the release) at the last step before the next
+            close or the episode's end, where it came to rest.
     """
 
     num_slots: int
@@ -108,12 +119,15 @@ class PickPlaceOutcome:
     _lifted_now: bool = False
     _armed: bool = False
     _judging: int | None = None
+    _released_object: int | None = None
 
-    def update(self, objects: list[ObjectState], filled: int, tcp_xyz: np.ndarray, closed: bool,
-               gripper_open: bool, lift_m: float, stable_steps_needed: int) -> bool:
-        """One step's judgement: ``closed`` is the commanded gripper, ``gripper_open`` whether the
-        fingers are measured open. Returns whether a release completed at this step (the env then
-        re-renders the home view for the next primitive)."""
+    def update(self, objects: list[ObjectState], slots: list[Slot], fillers: list[int], tcp_xyz: np.ndarray,
+               closed: bool, gripper_open: bool, lift_m: float, stable_steps_needed: int) -> bool:
+        """One step's judgement of ``objects`` against the task's ``slots`` (filled by the objects
+        ``fillers`` index): ``closed`` is the commanded gripper, ``gripper_open`` whether the fingers
+        are measured open. Returns whether a release completed at this step (the env then re-renders
+        the home view for the next primitive)."""
+        filled = slots_filled(objects, slots, fillers)
         if closed and not self._closed:  # a close: a new pick
             self._z_at_close = [float(o.xyz[2]) for o in objects]
             self._lifted_now, self._armed, self._judging = False, True, None
@@ -131,6 +145,7 @@ class PickPlaceOutcome:
         if self._judging is not None:
             rec = self.primitives[self._judging]
             rec["places_ok"] = max(rec["places_ok"], filled)
+            self._record_place_error(rec, objects, slots)
         away = not closed and all(np.linalg.norm(o.xyz - tcp_xyz) >= TCP_AWAY_M and not o.touched for o in objects)
         self.stable_steps = self.stable_steps + 1 if (filled == self.num_slots and away) else 0
         self.is_success = self.stable_steps >= stable_steps_needed
@@ -141,7 +156,17 @@ class PickPlaceOutcome:
             self.primitive += 1
             self.primitives.append({"lifted": False, "places_ok": 0})
             self.primitives[self._judging]["places_ok"] = filled
+            carried = self.primitives[self._judging]["lifted"]
+            self._released_object = (min(fillers, key=lambda i: float(np.linalg.norm(objects[i].xyz - tcp_xyz)))
+                                     if carried else None)
+            self._record_place_error(self.primitives[self._judging], objects, slots)
         return released
+
+    def _record_place_error(self, rec: dict, objects: list[ObjectState], slots: list[Slot]) -> None:
+        if self._released_object is None:  # the pick lifted nothing: nothing was placed
+            return
+        error_mm, yaw_deg = place_error(objects[self._released_object], slots)
+        rec["place_error_mm"], rec["place_yaw_error_deg"] = round(error_mm, 2), round(yaw_deg, 2)
 
     def info(self) -> dict:
         """The task's keys of the env's ``info``."""
