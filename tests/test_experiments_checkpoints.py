@@ -9,7 +9,9 @@ import pytest
 
 from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
+from lerobot_eam.experiments.checkpoints import checkpoint_curves, checkpoint_groups
 from lerobot_eam.experiments.plan import ExperimentPaths, Unit, unit_inputs
+from lerobot_eam.experiments.report import write_report
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 RECT = {"object": "rect", "rotation": "none", "region": "full", "distractors": 0}
@@ -72,3 +74,38 @@ def test_a_curve_run_trains_once_and_evaluates_each_checkpoint(tmp_path):
     assert Path(at2["checkpoint"]).resolve() != Path(final["checkpoint"]).resolve()
     for r in runs.values():
         assert r["tests"]["vertical"]["n"] == 1
+
+
+def _run(model: str, replicate: int, success_pct: float) -> dict:
+    return {"run_id": f"rect2__{model}__r{replicate}", "replicate": replicate, "wall_s": 1.0,
+            "machine": {"cpu": "Test CPU", "cores": 2, "machine": "x86_64"},
+            "dataset": {"name": "rect2"}, "model": {"name": model, "train_s": 1.0},
+            "tests": {"vertical": {"n": 50, "is_reached_pct": success_pct, "is_success_pct": success_pct}}, "analysis": {}}
+
+
+def test_the_report_plots_each_rate_against_the_evaluated_checkpoints_step(tmp_path):
+    data = curve_config(steps=6)
+    data["replicates"] = 2
+    data["models"].insert(0, {**data["models"][0], "name": "at4", "eval_step": 4})
+    data["models"].append({"name": "other", "policy": "eam", "args": {"backbone": "unet"}, "steps": 6, "batch_size": 8})
+    cfg = parse_config(data)
+    (group,) = checkpoint_groups(cfg)  # "other" trains on its own: no curve
+    assert [m.name for m in group] == ["at2", "at4", "final"]
+    exp = tmp_path / "curve"
+    (exp / "runs").mkdir(parents=True)
+    for model, rates in (("at2", (20.0, 40.0)), ("final", (90.0, 100.0)), ("other", (50.0, 50.0))):  # at4 not run yet
+        for r, pct in enumerate(rates):
+            (exp / "runs" / f"rect2__{model}__r{r}.json").write_text(json.dumps(_run(model, r, pct)))
+    out = write_report(cfg, exp)
+    (curve,) = checkpoint_curves(cfg, out["rows"], "is_success")
+    assert [(step, s["mean"]) for step, s in curve["points"]] == [(2, 30.0), (6, 95.0)]
+    assert curve["label"] == cfg.model("final").display
+    assert exp / "checkpoints.png" in out["plots"] and (exp / "checkpoints.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_an_experiment_without_a_shared_training_has_no_checkpoint_plot(tmp_path):
+    data = curve_config()
+    data["models"][0]["save_every"] = None
+    del data["models"][0]["eval_step"]
+    cfg = parse_config(data)
+    assert checkpoint_groups(cfg) == []

@@ -190,6 +190,17 @@ def _key_args(model: ModelSpec) -> dict:
     return args
 
 
+def training_fields(model: ModelSpec) -> dict:
+    """What a training of ``model`` depends on besides its dataset and seed: the fields of its cache
+    key. ``eval_step`` is not one, so models that differ only in it share one training."""
+    budget = {"steps": model.steps} if model.steps is not None else {"epochs": model.epochs}
+    spec = {"policy": model.policy, "args": _key_args(model), **budget, "batch_size": model.batch_size,
+            "num_workers": model.num_workers}
+    if model.save_every is not None:  # only where set: the keys from before the field stay as they were
+        spec["save_every"] = model.save_every
+    return spec
+
+
 def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: ExperimentPaths) -> TrainPlan:
     """The ``lerobot-train`` command of ``model`` on ``gen``'s dataset (same code path as the CLI).
 
@@ -198,11 +209,7 @@ def train_plan(model: ModelSpec, gen: GenerationConfig, replicate: int, paths: E
     """
     seed = model.seed + replicate
     ds_name = Path(gen.root).name
-    budget = {"steps": model.steps} if model.steps is not None else {"epochs": model.epochs}
-    spec = {"dataset": ds_name, "policy": model.policy, "args": _key_args(model), **budget,
-            "batch_size": model.batch_size, "seed": seed, "num_workers": model.num_workers}
-    if model.save_every is not None:  # only where set: the keys from before the field stay as they were
-        spec["save_every"] = model.save_every
+    spec = {"dataset": ds_name, "seed": seed, **training_fields(model)}
     arch = model.args.get("backbone", model.args.get("encoder"))
     tag = model.policy + (f"-{arch}" if arch is not None else "")
     name = f"{tag}_{ds_name}_t{seed}_{digest(spec)}"

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from lerobot_eam.experiments.archive import archive_records, restore_records
+from lerobot_eam.experiments.checkpoints import checkpoint_groups, plot_checkpoint_curves
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.curves import curve_summary, plot_loss_curves, render_loss_table
 from lerobot_eam.experiments.errors import pooled_errors, render_pooled
@@ -55,6 +56,10 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
                 plots.append(plot_rates(cfg, rows, metric, exp_dir / f"{metric}.png"))
     if curves:
         plots.append(plot_loss_curves(curves, f"{cfg.title}: training loss", exp_dir / "loss_curve.png"))
+    if checkpoint_groups(cfg):
+        metrics = ["is_success", "is_reached"] + (["is_thesis_success"] if any(m.policy == "cnn_lstm" for m in cfg.models) else [])
+        curve_plot = plot_checkpoint_curves(cfg, rows, metrics, exp_dir / "checkpoints.png")
+        plots += [curve_plot] if curve_plot else []
     if eq_rows:
         plots.append(plot_equivariance(cfg, eq_rows, exp_dir / "equivariance.png"))
     if timing:
