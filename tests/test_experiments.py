@@ -512,6 +512,41 @@ def test_place_errors_of_a_pick_place_experiment_get_their_own_pooled_table(tmp_
     assert "| 4.0 (24.8) | 3 | 3.0 (10.2) | 3 |" in table  # p90 of [2, 4, 30] and of [1, 3, 12]
 
 
+def test_other_papers_rates_stand_beside_their_datasets_rows_with_their_source(tmp_path):
+    data = tiny_config("stack")
+    data["datasets"] = [{"name": "pyr", "num_locations": 2, "env": {"task": "pyramid", "rotation": "random"}},
+                        {"name": "stack", "num_locations": 2, "env": {"task": "stack", "rotation": "random"}}]
+    data["thesis"] = []
+    data["papers"] = [{"dataset": "pyr", "value": 85.6, "label": "ETN", "source": "Huang et al. 2022, parallel jaw"},
+                      {"dataset": "pyr", "value": 63.3, "label": "Transporter", "source": "Zeng et al. 2020"}]
+    cfg = parse_config(data)
+    exp = tmp_path / "stack"
+    (exp / "runs").mkdir(parents=True)
+    for name in ("pyr", "stack"):
+        run = _synthetic_run(0, 90.0, 80.0, 100.0)
+        run["run_id"], run["dataset"]["name"] = f"{name}__unet__r0", name
+        (exp / "runs" / f"{run['run_id']}.json").write_text(json.dumps(run))
+    write_report(cfg, exp)
+    table = (exp / "table.md").read_text()
+    rows = {line.split(" | ")[0]: line for line in table.splitlines() if line.startswith(("| pyr |", "| stack |"))}
+    assert rows["| pyr"].endswith("| 85.6 (ETN), 63.3 (Transporter) |")
+    assert rows["| stack"].endswith("| – |")  # no paper figure for this dataset
+    assert "ETN: Huang et al. 2022, parallel jaw" in table and "Transporter: Zeng et al. 2020" in table
+
+
+@pytest.mark.parametrize("paper, words", [
+    ({"dataset": "nope", "value": 50.0, "label": "ETN", "source": "x"}, ["papers[0].dataset", "'nope'"]),
+    ({"dataset": "rect2", "value": 50.0, "label": "ETN", "source": "x"}, ["pick-and-place tables", "grasp dataset"]),
+    ({"dataset": "rect2", "value": 150.0, "label": "ETN", "source": "x"}, ["percentage"]),
+])
+def test_a_paper_figure_on_an_unknown_or_grasp_dataset_is_a_config_error(paper, words):
+    data = tiny_config()
+    data["papers"] = [paper]
+    with pytest.raises(ConfigError) as e:
+        parse_config(data)
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
 def test_summarize_ignores_unmeasured_values():
     assert summarize([None, 3.0])["n"] == 1
     assert summarize([])["mean"] is None

@@ -25,6 +25,7 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
                  training dataset's env, e.g. {"rotation": "90"}}, "datasets"?: [names] | null (all)}],
       "thesis"?: [{"dataset", "model", "test", "value" (percent), "source"?,
                    "metric"?: "is_reached" | "is_success" | "is_thesis_success" | "stopping_accuracy"}],
+      "papers"?: [{"dataset", "value" (percent), "label", "source"}],  # other papers' rates (pick-and-place tables)
       "notes"?: ["shown under the table"],
       "equivariance"?: {"scenes"?: 8, "angles_deg"?: [90, 45], "disk_margin_px"?: 2.0},
       "map_grid"?: {"scenes"?: 4},
@@ -49,6 +50,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.tasks import is_pick_place
 from lerobot_eam.experiments.specs import (
     EVAL_SEED_STRIDE,
     ConfigError,
@@ -57,6 +59,7 @@ from lerobot_eam.experiments.specs import (
     LatencySpec,
     MapGridSpec,
     ModelSpec,
+    PaperRef,
     QuickSpec,
     TestSpec,
     ThesisRef,
@@ -82,6 +85,7 @@ class ExperimentConfig:
     eval_batch_size: int = 2
     evaluate: bool = True
     thesis: list[ThesisRef] = field(default_factory=list)
+    papers: list[PaperRef] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     equivariance: EquivarianceSpec | None = None
     map_grid: MapGridSpec | None = None
@@ -124,6 +128,12 @@ class ExperimentConfig:
             for kind, known in names.items():
                 if getattr(ref, kind) not in known:
                     raise ConfigError(f"thesis[{i}].{kind}: {getattr(ref, kind)!r} is not one of {sorted(known)}")
+        for i, ref in enumerate(self.papers):
+            if ref.dataset not in self.dataset_names:
+                raise ConfigError(f"papers[{i}].dataset: {ref.dataset!r} is not one of {sorted(self.dataset_names)}")
+            if not is_pick_place(self.dataset(ref.dataset).env.task):
+                raise ConfigError(f"papers[{i}]: other papers' rates are shown in pick-and-place tables; dataset "
+                                  f"{ref.dataset!r} is a grasp dataset (use 'thesis' for the thesis' numbers)")
         for kind in ("datasets", "models", "tests"):
             subset = getattr(self.quick, kind)
             known = names[kind[:-1]]
@@ -188,12 +198,14 @@ class ExperimentConfig:
                  for t in keep(self.tests, q.tests) if t.datasets is None or kept & set(t.datasets)]
         names = ({d.name for d in datasets}, {m.name for m in models}, {t.name for t in tests})
         thesis = [r for r in self.thesis if r.dataset in names[0] and r.model in names[1] and r.test in names[2]]
+        papers = [r for r in self.papers if r.dataset in names[0]]
         return dataclasses.replace(
             self,
             datasets=datasets,
             models=models,
             tests=tests,
             thesis=thesis,
+            papers=papers,
             replicates=min(self.replicates, q.replicates),
             eval_episodes=min(self.eval_episodes, q.eval_episodes),
             equivariance=self.equivariance and dataclasses.replace(self.equivariance, scenes=min(self.equivariance.scenes, q.scenes)),

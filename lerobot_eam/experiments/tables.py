@@ -306,17 +306,26 @@ def _train_cell(row: dict) -> str:
 
 
 def _pick_place_table(cfg: ExperimentConfig, rows: list[dict]) -> list[str]:
-    """The table of a pick-and-place experiment: whole-task success and the per-step rates."""
+    """The table of a pick-and-place experiment: whole-task success, the per-step rates and, where the
+    config gives them, other papers' success rates on a like task beside each dataset's rows."""
+    ran = [r for r in rows if r["episodes"]]  # the cells this experiment runs (a subset of the cross product)
+    papers = [p for p in cfg.papers if any(r["dataset"] == p.dataset for r in ran)]
     header = ["training data", "model", "test", "is_success % (whole task, judged after the last release)",
               "picks lifted % (of the task's picks)", "places within tolerance % (of the task's places)",
-              "replicates x episodes", "train s / run"]
+              "replicates x episodes", "train s / run"] + (["other papers' success % (their simulator and robot)"] if papers else [])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for r in (r for r in rows if r["episodes"]):  # the cells this experiment runs (a subset of the cross product)
+    for r in ran:
         cells = [cfg.dataset(r["dataset"]).display, cfg.model(r["model"]).display, cfg.test(r["test"]).display,
                  *(fmt_stat(r[k]) for k in ("is_success", "picks_lifted", "places_ok")), _reps_cell(r, cfg.replicates),
                  _train_cell(r)]
+        if papers:
+            cells.append(", ".join(f"{_fmt_value(p.value)} ({p.label})" for p in papers if p.dataset == r["dataset"]) or "–")
         lines.append("| " + " | ".join(cells) + " |")
-    return lines + [""] + ([REUSED_NOTE, ""] if any(r["train_reused"] for r in rows) else [])
+    lines.append("")
+    if papers:
+        sources = dict.fromkeys(f"{p.label}: {p.source}" for p in papers)
+        lines += ["Other papers' figures (as published, not re-run here): " + "; ".join(sources) + ".", ""]
+    return lines + ([REUSED_NOTE, ""] if any(r["train_reused"] for r in rows) else [])
 
 
 def _outside_fill_text(cfg: ExperimentConfig) -> str:
