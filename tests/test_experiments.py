@@ -54,8 +54,8 @@ def test_shipped_configs_parse_and_follow_the_thesis_protocol(path):
     cfg = load_config(path)
     assert cfg.name == path.stem  # results/<name>/ matches the file name
     assert cfg.eval_episodes == 50
-    # Fewer replicates than the thesis' 4 only where the config's notes give the reason (the cost).
-    assert cfg.replicates == 4 or any(f"{cfg.replicates} replicate" in n for n in cfg.notes)
+    # Fewer replicates than the thesis' 4 only where the config's notes or reduced protocol give the reason (the cost).
+    assert cfg.replicates == 4 or any(f"{cfg.replicates} replicate" in n for n in cfg.notes + cfg.reduced_protocol)
     quick = cfg.for_quick()
     assert quick.results_name == f"{cfg.name}_quick" and quick.replicates == 1
     assert all(d.num_locations <= 3 for d in quick.datasets) and all(m.steps <= 10 for m in quick.models)
@@ -545,6 +545,21 @@ def test_a_paper_figure_on_an_unknown_or_grasp_dataset_is_a_config_error(paper, 
     with pytest.raises(ConfigError) as e:
         parse_config(data)
     assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_a_reduced_protocol_is_named_in_bold_above_the_table(tmp_path):
+    data = tiny_config("reduced")
+    data["reduced_protocol"] = ["4-frame windows (half the step cost)", "10 epochs, not 20 (the loss has flattened)"]
+    cfg = parse_config(data)
+    exp = tmp_path / "reduced"
+    (exp / "runs").mkdir(parents=True)
+    (exp / "runs" / "rect2__unet__r0.json").write_text(json.dumps(_synthetic_run(0, 90.0, 80.0, 100.0)))
+    write_report(cfg, exp)
+    table = (exp / "table.md").read_text()
+    line = "**Reduced protocol** (against the thesis'): 4-frame windows (half the step cost); 10 epochs, not 20 (the loss has flattened)."
+    assert line in table and table.index(line) < table.index("| training data")
+    write_report(parse_config(tiny_config("reduced")), exp)
+    assert "Reduced protocol" not in (exp / "table.md").read_text()
 
 
 def test_summarize_ignores_unmeasured_values():

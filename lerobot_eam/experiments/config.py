@@ -26,6 +26,7 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
       "thesis"?: [{"dataset", "model", "test", "value" (percent), "source"?,
                    "metric"?: "is_reached" | "is_success" | "is_thesis_success" | "stopping_accuracy"}],
       "papers"?: [{"dataset", "value" (percent), "label", "source"}],  # other papers' rates (pick-and-place tables)
+      "reduced_protocol"?: ["what this run reduces against the thesis' protocol, and why"],  # in bold above the table
       "notes"?: ["shown under the table"],
       "equivariance"?: {"scenes"?: 8, "angles_deg"?: [90, 45], "disk_margin_px"?: 2.0},
       "map_grid"?: {"scenes"?: 4},
@@ -86,6 +87,7 @@ class ExperimentConfig:
     evaluate: bool = True
     thesis: list[ThesisRef] = field(default_factory=list)
     papers: list[PaperRef] = field(default_factory=list)
+    reduced_protocol: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     equivariance: EquivarianceSpec | None = None
     map_grid: MapGridSpec | None = None

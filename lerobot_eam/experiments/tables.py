@@ -180,6 +180,7 @@ def render_table(cfg: ExperimentConfig, rows: list[dict], eq_rows: list[dict], t
     lines = [
         f"{cfg.description}",
         "",
+        *([f"**Reduced protocol** (against the thesis'): {'; '.join(cfg.reduced_protocol)}.", ""] if cfg.reduced_protocol else []),
         ("" if reps >= THESIS_REPLICATES else f"**{reps} replicate(s) per cell, not the thesis' {THESIS_REPLICATES}** (cost: see the notes). ")
         + f"Protocol: {reps} replicate(s) per cell (each its own dataset seed, training seed and block of eval seeds), "
         f"{evaluation}, always the final checkpoint (`checkpoints/last`, never a selected one). Cells: mean ± sample "
