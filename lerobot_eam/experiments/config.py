@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.tasks import is_pick_place
+from lerobot_eam.experiments.references import PaperRef, ThesisRef
 from lerobot_eam.experiments.specs import (
     EVAL_SEED_STRIDE,
     ConfigError,
@@ -60,10 +61,8 @@ from lerobot_eam.experiments.specs import (
     LatencySpec,
     MapGridSpec,
     ModelSpec,
-    PaperRef,
     QuickSpec,
     TestSpec,
-    ThesisRef,
     TimingSpec,
     check_name,
     env_config,

@@ -1,4 +1,5 @@
-"""The parts of an experiment config: datasets, models, tests, thesis numbers, analyses, quick mode.
+"""The parts of an experiment config: datasets, models, tests, analyses, quick mode (the published
+numbers beside them: :mod:`.references`).
 
 Each part validates itself on construction and raises :class:`ConfigError` saying what is wrong;
 :mod:`.config` assembles them into an :class:`~.config.ExperimentConfig` and :mod:`.parsing`
@@ -222,42 +223,6 @@ class TestSpec:
         return self.label or self.name
 
 
-@dataclass
-class ThesisRef:
-    """A number published in the thesis for one (dataset, model, test) cell, percent."""
-
-    dataset: str
-    model: str
-    test: str
-    value: float
-    metric: str = "is_reached"
-    source: str = ""
-
-    def __post_init__(self) -> None:
-        if self.metric not in METRICS:
-            raise ConfigError(f"metric must be one of {METRICS}, got {self.metric!r}")
-        if not 0.0 <= self.value <= 100.0:
-            raise ConfigError(f"value is a percentage in [0, 100], got {self.value}")
-
-
-@dataclass
-class PaperRef:
-    """A success rate another paper published for a task like dataset ``dataset``'s, percent: shown
-    beside that dataset's rows of a pick-and-place table as ``value (label)``, with ``source`` (the
-    paper, its task and gripper) under the table. Its simulator and robot are not ours."""
-
-    dataset: str
-    value: float
-    label: str
-    source: str
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.value <= 100.0:
-            raise ConfigError(f"value is a percentage in [0, 100], got {self.value}")
-        if not self.label or not self.source:
-            raise ConfigError("label (a short name, e.g. 'ETN') and source (paper, task, gripper) must not be empty")
-
-
 OUTSIDE_FILLS = ("table", "black")
 
 
@@ -354,7 +319,6 @@ __all__ = [
     "ModelSpec",
     "QuickSpec",
     "TestSpec",
-    "ThesisRef",
     "TimingSpec",
     "VELOCITY_EVAL_ENV",
     "VELOCITY_POLICIES",
