@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,20 @@ CALIBRATION_HINT = (
     f"make one with `{CALIBRATE_COMMAND} --render <the dataset's --env.* camera flags> --out calibration.json` "
     f"(sim) or `{CALIBRATE_COMMAND} --image photo.png --out calibration.json` (a real camera; docs/camera.md)"
 )
+
+
+# Rigid augmentation: a shift beyond this moves most labels out of the 50 cm workspace.
+MAX_AUGMENT_SHIFT_M = 0.1
+
+
+def check_augment_values(cfg) -> None:
+    """``augment_rotation_deg`` in [0, 180] and ``augment_shift_m`` in [0, MAX_AUGMENT_SHIFT_M]."""
+    if not (math.isfinite(cfg.augment_rotation_deg) and 0.0 <= cfg.augment_rotation_deg <= 180.0):
+        raise ValueError("policy.augment_rotation_deg must be degrees in [0, 180] (0: no turns; 180: any), "
+                         f"got {cfg.augment_rotation_deg!r}")
+    if not (math.isfinite(cfg.augment_shift_m) and 0.0 <= cfg.augment_shift_m <= MAX_AUGMENT_SHIFT_M):
+        raise ValueError(f"policy.augment_shift_m must be metres in [0, {MAX_AUGMENT_SHIFT_M}] (0: no shifts), "
+                         f"got {cfg.augment_shift_m!r}")
 
 
 def resolve_calibration(cfg) -> None:
@@ -130,6 +145,7 @@ __all__ = [
     "MAX_DEPTH_M",
     "MAX_Z_DEPTH_M",
     "calibration_camera",
+    "check_augment_values",
     "check_calibration_for_dataset",
     "check_calibration_size",
     "check_depth_stats",

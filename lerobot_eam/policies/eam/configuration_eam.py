@@ -24,6 +24,7 @@ from lerobot_eam.policies.presets import PolicyConfigMixin, identity_normalizati
 from lerobot_eam.workspace import Workspace, WorkspaceConfig
 
 from .config_checks import (
+    check_augment_values,
     check_calibration_for_dataset,
     check_calibration_size,
     check_depth_stats,
@@ -82,6 +83,9 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
         decode_smoothing_px: blur the map's scores by a Gaussian of this many pixels before
             decoding, so the grasp lands at the middle of the grasp region the demonstrations
             spread over (:func:`lerobot_eam.policies.eam.decode.smooth_logits`); 0 decodes the raw map.
+        augment_rotation_deg, augment_shift_m: train on each scene turned by up to this many degrees about
+            the workspace centre and shifted up to this many metres per axis, images and labels alike
+            (:mod:`~lerobot_eam.policies.eam.augment`); 0 and 0 train on the data as recorded.
         predict_yaw: decode the grasp yaw from the map's angle axis; ``False`` is the thesis'
             fixed-yaw head (one map, yaw ``grasp_yaw_rad``).
         num_angles: angle bins ``K`` over [0, 180) deg; a G-CNN's rotations must move whole bins
@@ -155,6 +159,8 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
 
     subpixel: bool = True
     decode_smoothing_px: float = 0.0
+    augment_rotation_deg: float = 0.0
+    augment_shift_m: float = 0.0
     replan: str = "once"
     grasp_height_m: float = PandaGraspConfig().grasp_height_m
     grasp_yaw_rad: float = 0.0
@@ -252,6 +258,7 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             raise ValueError(f"policy.depth must be >= 1, got {self.depth}")
         if self.n_obs_steps != 1:
             raise ValueError(f"EAM predicts from a single image: n_obs_steps must be 1, got {self.n_obs_steps}")
+        check_augment_values(self)
         if self.pick_place:
             from .place import check_pick_place_values
 

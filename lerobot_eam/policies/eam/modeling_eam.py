@@ -16,6 +16,7 @@ from lerobot_eam.envs.schedule import schedule_action
 from lerobot_eam.policies.images import metre_depth, unit_float_images
 from lerobot_eam.rectify import Rectifier
 
+from .augment import augment_batch
 from .config_checks import DEPTH_UNIT_HINT, MAX_DEPTH_M, MAX_Z_DEPTH_M, calibration_camera, rectify_plane_m
 from .configuration_eam import EAMConfig
 from .decode import (
@@ -189,9 +190,11 @@ class EAMPolicy(PickPlaceMixin, PreTrainedPolicy):
         label = batch[key].to(torch.float32)
         if label.ndim == 3:  # (B, T, D) if a delta window was requested
             label = label[:, 0]
+        depth, images = self._depth(batch), self._image(batch)
+        if self.training:  # the configured rigid augmentation (none by default)
+            images, depth, (label,) = augment_batch(self.config, self.workspace, images, depth, [label])
         label_xy = label[..., :2]
-        depth = self._depth(batch)
-        logits, height = self.predict_outputs(self._image(batch), depth)
+        logits, height = self.predict_outputs(images, depth)
         cfg = self.config
         if cfg.predict_yaw:
             target, peak = make_orientation_targets(self.workspace, label_xy, label[..., 3], cfg.num_angles,

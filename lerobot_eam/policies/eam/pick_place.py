@@ -20,6 +20,7 @@ from torch import Tensor
 from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY, PRIMITIVE_INDEX_KEY, TCP_DIM
 
 from .action_head import PickPlaceActor
+from .augment import augment_batch
 from .decode import LEARNED_HEIGHT_UNIT_M, decode_height, peak_cells, values_at_pixels
 from .maps import eam_loss, height_loss, make_orientation_targets, prior_logit
 from .overlays import write_overlays
@@ -124,8 +125,10 @@ class PickPlaceMixin:
         """Pick loss on ``grasp_target`` + ``place_loss_weight`` x place loss on ``place_target`` (the true pick given)."""
         cfg, ws = self.config, self.workspace
         pick, place = self.pick_place_labels(batch)
-        depth = self._depth(batch)
-        x = self._network_input(self._image(batch), depth)
+        depth, images = self._depth(batch), self._image(batch)
+        if self.training:  # the configured rigid augmentation (none by default)
+            images, depth, (pick, place) = augment_batch(cfg, ws, images, depth, [pick, place])
+        x = self._network_input(images, depth)
         out = self.backbone(x) if self.training else self.exported_backbone()(x)
         logits, height = (out[:, :-1], out[:, -1:]) if self.learns_height else (out, None)
         place_logits, place_h = self._place_logits(x, pick)

@@ -1,0 +1,158 @@
+"""Rigid augmentation of EAM training samples (``--policy.augment_rotation_deg`` / ``augment_shift_m``):
+the moved image is the image of the moved scene, and the moved labels are that scene's labels."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from conftest import red_mask
+
+import lerobot_eam  # noqa: F401
+from lerobot_eam.envs.configuration import PandaGraspConfig
+from lerobot_eam.envs.panda_grasp import PandaGraspEnv
+from lerobot_eam.policies.eam.augment import augment, move_images, move_labels, pixel_affine
+from lerobot_eam.workspace import Workspace
+
+
+def _image(env: PandaGraspEnv, x: float, y: float, yaw: float) -> np.ndarray:
+    obs, _ = env.reset(seed=0, options={"target_pose": [x, y, yaw]})
+    return obs["pixels"]["top_home"]
+
+
+def _moments(mask: np.ndarray) -> tuple[float, float, float]:
+    """Centroid (row, col) and long-axis angle (rad, mod pi, counter-clockwise as displayed) of a mask."""
+    rows, cols = np.nonzero(mask)
+    r, c = rows - rows.mean(), cols - cols.mean()
+    cov = np.cov(np.stack([-r, c]))  # displayed axes: up, right
+    w, v = np.linalg.eigh(cov)
+    up, right = v[:, -1]
+    return rows.mean(), cols.mean(), math.atan2(up, right) % math.pi
+
+
+@pytest.mark.parametrize("camera_yaw_deg", [0.0, 90.0])
+def test_the_moved_image_shows_the_scene_moved_like_its_labels(camera_yaw_deg):
+    env = PandaGraspEnv(PandaGraspConfig(object="rect", image_size=128, camera_yaw_deg=camera_yaw_deg))
+    try:
+        ws = env.workspace
+        pose = torch.tensor([[0.42, 0.08, 0.02, 0.3]], dtype=torch.float64)
+        theta, shift = torch.tensor([math.radians(35.0)]), torch.tensor([[0.03, -0.05]])
+        moved = move_labels(pose, ws, theta, shift)[0]
+        assert moved[2] == pose[0, 2] and moved[3] == pytest.approx(0.3 + math.radians(35.0))
+        before = _image(env, *pose[0, [0, 1, 3]].tolist())
+        truth = _image(env, *moved[[0, 1, 3]].tolist())
+    finally:
+        env.close()
+    image = torch.as_tensor(before).permute(2, 0, 1)[None].float()
+    got = move_images(image, ws, theta, shift)[0].permute(1, 2, 0).round().clamp(0, 255).byte().numpy()
+    r0, c0, a0 = _moments(red_mask(got))
+    r1, c1, a1 = _moments(red_mask(truth))
+    assert abs(r0 - r1) <= 0.5 and abs(c0 - c1) <= 0.5, (r0, c0, r1, c1)  # pixels of 3.9 mm
+    assert abs((a0 - a1 + math.pi / 2) % math.pi - math.pi / 2) <= math.radians(3.0)
+    er, ec = ws.world_to_pixel(float(moved[0]), float(moved[1]))
+    assert abs(r1 - er) <= 1.0 and abs(c1 - ec) <= 1.0  # the moved label is where the moved object is
+
+
+def test_the_pixel_affine_is_the_workspace_mapping():
+    ws = Workspace(height_px=96, width_px=96, camera_yaw_rad=0.4)
+    a, b = pixel_affine(ws)
+    for x, y in [(0.3, -0.2), (0.61, 0.17), (0.5, 0.0)]:
+        np.testing.assert_allclose(a @ [x, y] + b, ws.world_to_pixel(x, y), atol=1e-9)
+
+
+def test_no_move_is_the_identity_and_a_move_out_of_the_workspace_is_not_made():
+    ws = Workspace()
+    images = torch.rand(3, 3, 64, 64)
+    same = move_images(images, ws, torch.zeros(3), torch.zeros(3, 2))
+    torch.testing.assert_close(same, images, atol=1e-5, rtol=0)
+    near_edge = torch.tensor([[0.26, 0.24, 0.02, 0.0]] * 3)  # 1 cm inside a corner
+    torch.manual_seed(0)
+    _, _, (labels,) = augment(ws, images, None, [near_edge], max_rotation_deg=180.0, max_shift_m=0.1, margin_m=0.02)
+    torch.testing.assert_close(labels, near_edge)  # every move would leave the 2 cm margin: kept
+
+
+def test_the_same_seed_draws_the_same_moves():
+    ws = Workspace()
+    images, labels = torch.rand(4, 3, 64, 64), torch.tensor([[0.5, 0.0, 0.02, 0.1]] * 4)
+    runs = []
+    for _ in range(2):
+        torch.manual_seed(7)
+        runs.append(augment(ws, images, None, [labels], 180.0, 0.05, 0.02))
+    torch.testing.assert_close(runs[0][0], runs[1][0])
+    torch.testing.assert_close(runs[0][2][0], runs[1][2][0])
+    assert not torch.allclose(runs[0][2][0], labels)  # they moved
+
+
+# -- through the policy ------------------------------------------------------------------------
+def _recording(monkeypatch, module):
+    """Record every (images, labels) the policy's training step gets back from augment_batch."""
+    from lerobot_eam.policies.eam import augment as aug
+
+    seen = []
+
+    def wrapper(*args):
+        out = aug.augment_batch(*args)
+        seen.append((out[0].detach().clone(), [lb.clone() for lb in out[2]], [lb.clone() for lb in args[4]]))
+        return out
+
+    monkeypatch.setattr(module, "augment_batch", wrapper)
+    return seen
+
+
+def test_a_training_step_sees_the_moved_scene_with_its_moved_label_and_evaluation_sees_the_data(monkeypatch):
+    from test_policy import IMG, make_config, scene_batch
+
+    from lerobot_eam.policies.eam import modeling_eam
+    from lerobot_eam.policies.eam.modeling_eam import EAMPolicy
+
+    defaults = make_config()
+    assert defaults.augment_rotation_deg == 0 == defaults.augment_shift_m  # off unless asked for
+    seen = _recording(monkeypatch, modeling_eam)
+    torch.manual_seed(0)
+    policy = EAMPolicy(make_config(augment_rotation_deg=180.0, augment_shift_m=0.05))
+    batch = scene_batch(b=4)
+    policy.train()
+    policy.forward(batch)
+    (images, (labels,), (original,)), ws = seen[0], policy.workspace
+    assert not torch.allclose(labels[:, :2], original[:, :2])  # moved ...
+    for img, lb in zip(images, labels, strict=True):  # ... with the bar: its red pixels sit at the moved label
+        red = (img[0] > 0.6) & (img[1] < 0.3)
+        rows, cols = torch.nonzero(red, as_tuple=True)
+        er, ec = ws.world_to_pixel(float(lb[0]), float(lb[1]))
+        assert abs(rows.float().mean() - er) <= 1.0 and abs(cols.float().mean() - ec) <= 1.0
+    policy.eval()
+    with torch.no_grad():
+        moved_off = policy.forward(batch)[0]
+        policy.config.augment_rotation_deg, policy.config.augment_shift_m = 0.0, 0.0
+        assert torch.equal(policy.forward(batch)[0], moved_off)  # evaluation never augments
+    assert len(seen) == 1 and torch.equal(batch[IMG], scene_batch(b=4)[IMG])  # the batch itself is untouched
+
+
+def test_a_pick_and_place_step_moves_the_pick_and_the_place_together(monkeypatch):
+    from test_pick_place_policy import pick_place_policy
+
+    from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY
+    from lerobot_eam.policies.eam import pick_place as pp
+
+    seen = _recording(monkeypatch, pp)
+    policy = pick_place_policy(backbone="C4", augment_rotation_deg=90.0)
+    picks = torch.tensor([[0.40, 0.10, 0.02, 0.3], [0.60, -0.12, 0.02, -0.4]])
+    places = torch.tensor([[0.55, -0.05, 0.06, 0.1], [0.35, 0.15, 0.06, 0.2]])
+    images = torch.rand(2, 3, policy.workspace.height_px, policy.workspace.width_px)
+    policy.train()
+    policy.forward({"observation.images.top_home": images, GRASP_TARGET_KEY: picks, PLACE_TARGET_KEY: places})
+    (_, (pick, place), _), = seen
+    torch.testing.assert_close((place - pick)[:, :2].norm(dim=1), (places - picks)[:, :2].norm(dim=1))  # one rigid move
+    torch.testing.assert_close((place - pick)[:, 3], (places - picks)[:, 3])
+    assert not torch.allclose(pick, picks)
+
+
+@pytest.mark.parametrize("kwargs, words", [({"augment_rotation_deg": -5.0}, "policy.augment_rotation_deg must be degrees in [0, 180]"),
+                                            ({"augment_shift_m": 0.3}, "policy.augment_shift_m must be metres in [0, 0.1]")])
+def test_augmentation_out_of_range_is_refused_naming_the_flag(kwargs, words):
+    from test_policy import make_config
+
+    from lerobot_eam.errors import InvalidConfigError
+
+    with pytest.raises(InvalidConfigError, match=words.replace("[", r"\[").replace("]", r"\]")):
+        make_config(**kwargs)
