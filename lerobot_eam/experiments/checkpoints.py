@@ -43,8 +43,8 @@ def checkpoint_groups(cfg: ExperimentConfig) -> list[list[ModelSpec]]:
 def checkpoint_curves(cfg: ExperimentConfig, rows: list[dict], metric: str) -> list[dict]:
     """Per (dataset, training, test) with a measured point: ``{"dataset", "test", "label", "points"}``,
     ``points`` = ``[(step, summary of metric over replicates), ...]`` in step order (steps without a
-    finished evaluation are left out). ``label`` is the final checkpoint's model label, else the
-    first model's name."""
+    finished evaluation are left out). ``label`` is the final checkpoint's model's display name, else the
+    first model's."""
     by_cell = {(r["dataset"], r["model"], r["test"]): r for r in rows}
     out = []
     for group in checkpoint_groups(cfg):
