@@ -534,6 +534,19 @@ def test_other_papers_rates_stand_beside_their_datasets_rows_with_their_source(t
     assert "ETN: Huang et al. 2022, parallel jaw" in table and "Transporter: Zeng et al. 2020" in table
 
 
+def test_running_some_datasets_keeps_only_their_papers_figures(tmp_path, capsys):
+    # pick_place names other papers' figures on pyramid and place datasets: `--datasets stack10` must
+    # run (not end in "papers[0].dataset ... is not one of ['stack10']") and keep no foreign figure.
+    from lerobot_eam.experiments.__main__ import CONFIG_DIR, _only
+
+    cfg = load_config(CONFIG_DIR / "pick_place.json")
+    assert {p.dataset for p in cfg.papers} - {"stack10"}, "the shipped config no longer names other datasets' figures"
+    only = _only(cfg, "datasets", "stack10,pyramid10")
+    assert [d.name for d in only.datasets] == ["stack10", "pyramid10"]
+    assert {p.dataset for p in only.papers} <= {"stack10", "pyramid10"} and only.papers
+    assert _only(cfg, "models", "C8").papers == cfg.papers
+
+
 @pytest.mark.parametrize("paper, words", [
     ({"dataset": "nope", "value": 50.0, "label": "ETN", "source": "x"}, ["papers[0].dataset", "'nope'"]),
     ({"dataset": "rect2", "value": 50.0, "label": "ETN", "source": "x"}, ["pick-and-place tables", "grasp dataset"]),
