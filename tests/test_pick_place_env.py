@@ -109,6 +109,25 @@ def test_each_tasks_expert_succeeds_on_95_percent_of_seeded_scenes(task):
     assert wins >= 0.95 * EXPERT_SCENES, f"{task}: {wins} / {EXPERT_SCENES}"
 
 
+@pytest.mark.parametrize("task", ["place", "pyramid"])
+def test_the_goal_patch_is_drawn_at_the_yaw_it_is_judged_at(task):
+    # The image is all the policy sees of the goal: an outline drawn unturned while success is judged
+    # at a random yaw leaves the place yaw unlearnable (a held-out place lands at a random yaw).
+    env = PickPlaceEnv(task=task, rotation="random", live_camera=False, terminate_on_success=False)
+    patch = env.model.geom("goal_patch").id
+    drawn, goal = [], []
+    for seed in range(6):
+        env.reset(seed=seed)
+        xmat = env.data.geom_xmat[patch].reshape(3, 3)  # the pose the renderer draws
+        drawn.append(np.arctan2(xmat[1, 0], xmat[0, 0]))
+        goal.append(env._goal_pose[2])
+        np.testing.assert_allclose(env.data.geom_xpos[patch][:2], env._goal_pose[:2], atol=1e-9)
+    diff = np.remainder(np.array(drawn) - np.array(goal) + np.pi / 2, np.pi) - np.pi / 2  # the patch is pi-symmetric
+    np.testing.assert_allclose(diff, 0.0, atol=1e-6)
+    assert np.ptp(goal) > 0.5, "the goals of these seeds should differ in yaw"
+    env.close()
+
+
 def _cube(x_m: float, z_m: float, yaw_rad: float = 0.0):
     from lerobot_eam.envs.task_outcome import ObjectState
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 
 from lerobot_eam.envs.configuration import PandaGraspConfig
@@ -87,6 +88,11 @@ class PickPlaceEnv(PandaGraspEnv):
         self._dof_adr = [self.model.joint(f"{n}_joint").dofadr[0] for n in self.object_names]
         self._half = [self._target_half_size_m.copy()] + [np.array(OBJECT_HALF_SIZES_M["cube"])] * TASK_BLOCKS[task]
         self._patch = self.model.geom("goal_patch").id if task != "stack" else None
+        if self._patch is not None:
+            # Compiled at the world frame's orientation, the patch is flagged to share it
+            # (geom_sameframe), and MuJoCo would then ignore the yaw reset writes to geom_quat: the
+            # goal would be drawn unturned while judged at its yaw.
+            self.model.geom_sameframe[self._patch] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
         self._robot_body = np.array([self.model.body(b).name.startswith("panda0_") for b in range(self.model.nbody)])
         self.model.opt.noslip_iterations = NOSLIP_ITERATIONS[task]
         self._goal_pose = np.zeros(3)
