@@ -12,7 +12,7 @@ from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.archive import restore_records
 from lerobot_eam.experiments.errors import error_samples, pooled_errors
-from lerobot_eam.experiments.plan import ExperimentPaths
+from lerobot_eam.experiments.plan import ExperimentPaths, plan_units
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
 from lerobot_eam.experiments.runner import _write_invocation
 from lerobot_eam.experiments.store import merge_invocations, read_json, write_json
@@ -545,6 +545,38 @@ def test_running_some_datasets_keeps_only_their_papers_figures(tmp_path, capsys)
     assert [d.name for d in only.datasets] == ["stack10", "pyramid10"]
     assert {p.dataset for p in only.papers} <= {"stack10", "pyramid10"} and only.papers
     assert _only(cfg, "models", "C8").papers == cfg.papers
+
+
+def test_cells_choose_which_models_train_on_which_datasets():
+    # The published header's "x of N runs" and `run` without filters must mean the planned protocol,
+    # not the datasets x models cross product.
+    from lerobot_eam.experiments.__main__ import CONFIG_DIR, _only
+
+    data = tiny_config("cells")
+    data["datasets"].append({"name": "rect3", "num_locations": 3, "env": dict(RECT)})
+    data["models"].append({"name": "C8", "policy": "eam", "args": {"backbone": "C8"}, "steps": 3, "batch_size": 4})
+    data["cells"] = {"rect2": ["unet", "C8"], "rect3": ["C8"]}
+    cfg = parse_config(data)
+    assert [(u.dataset, u.model) for u in plan_units(cfg) if u.replicate == 0] == [("rect2", "unet"), ("rect2", "C8"), ("rect3", "C8")]
+    assert len(plan_units(cfg)) == 3 * cfg.replicates
+    only = _only(cfg, "datasets", "rect3")  # unet trains on no kept dataset: it leaves the subset
+    assert [m.name for m in only.models] == ["C8"] and only.cells == {"rect3": ["C8"]} and not only.thesis
+    assert len(plan_units(load_config(CONFIG_DIR / "pick_place.json"))) == 14 * 4  # its notes' 14 rows
+
+
+@pytest.mark.parametrize("cells, words", [
+    ({"nope": ["unet"]}, ["cells", "'nope'", "datasets"]),
+    ({"rect2": ["unet", "C9"]}, ["cells.rect2", "distinct models"]),
+    ({"rect2": []}, ["cells.rect2", "non-empty list"]),
+    ({"rect2": ["C8"]}, ["['unet'] appear in no cell"]),
+])
+def test_a_cell_naming_an_unknown_or_leaving_out_a_model_is_a_config_error(cells, words):
+    data = tiny_config()
+    data["models"].append({"name": "C8", "policy": "eam", "args": {"backbone": "C8"}, "steps": 3, "batch_size": 4})
+    data["cells"] = cells
+    with pytest.raises(ConfigError) as e:
+        parse_config(data)
+    assert all(w in str(e.value) for w in words), str(e.value)
 
 
 @pytest.mark.parametrize("paper, words", [

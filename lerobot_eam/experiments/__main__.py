@@ -141,20 +141,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _only(cfg: ExperimentConfig, kind: str, arg: str) -> ExperimentConfig | None:
-    """``cfg`` with only the comma-separated ``kind`` ("datasets" or "models") named in ``arg``, and
-    their thesis references, other papers' figures and quick subset; None (after printing why) for
-    an unknown name."""
+    """``cfg`` with only the comma-separated ``kind`` ("datasets" or "models") named in ``arg``
+    (:meth:`ExperimentConfig.subset`); None (after printing why) for an unknown name or no cell left."""
     wanted = [n for n in arg.split(",") if n]
     known = [x.name for x in getattr(cfg, kind)]
     if [n for n in wanted if n not in known] or not wanted:
         print(f"error: --{kind} {arg!r}: {cfg.name} has {kind} {', '.join(known)}", file=sys.stderr)
         return None
-    field = kind[:-1]  # a thesis reference names its "dataset" / "model"
-    quick = [n for n in (getattr(cfg.quick, kind) or []) if n in wanted] or None
-    return dataclasses.replace(cfg, **{kind: [x for x in getattr(cfg, kind) if x.name in wanted]},
-                               thesis=[t for t in cfg.thesis if getattr(t, field) in wanted],
-                               papers=[p for p in cfg.papers if kind != "datasets" or p.dataset in wanted],
-                               quick=dataclasses.replace(cfg.quick, **{kind: quick}))
+    try:
+        return cfg.subset(**{kind: set(wanted)})
+    except ConfigError as e:
+        print(f"error: --{kind} {arg!r}: {e}", file=sys.stderr)
+        return None
 
 
 def _list(out: Path, docs: Path) -> int:

@@ -21,6 +21,7 @@ Schema (keys not listed are errors; ``?`` marks optional keys with their default
                   "args"?: {--policy.<key>: value, e.g. "backbone": "C8" or "encoder": "C8"},
                   "steps" | "epochs", "batch_size"?: 16, "seed"?: 1000, "num_workers"?: 0,
                   "save_every"?: null (--save_freq), "eval_step"?: null (evaluate that step's checkpoint)}],
+      "cells"?: null | {"<dataset>": ["<model>", ...]},  # the (dataset, model) cells run; null: all
       "tests": [{"name", "label"?, "env"?: {PandaGraspConfig overrides applied on top of the
                  training dataset's env, e.g. {"rotation": "90"}}, "datasets"?: [names] | null (all)}],
       "thesis"?: [{"dataset", "model", "test", "value" (percent), "source"?,
@@ -80,6 +81,7 @@ class ExperimentConfig:
     datasets: list[DatasetSpec]
     models: list[ModelSpec]
     tests: list[TestSpec]
+    cells: dict[str, list[str]] | None = None
     replicates: int = 4
     eval_episodes: int = 50
     eval_batch_size: int = 2
@@ -119,6 +121,7 @@ class ExperimentConfig:
             for d in self.datasets for t in self.tests
         }
         names = {"dataset": self.dataset_names, "model": self.model_names, "test": self.test_names}
+        self._check_cells()
         for t in self.tests:
             if t.datasets is not None and set(t.datasets) - self.dataset_names:
                 raise ConfigError(f"test {t.name!r}: datasets {t.datasets} must be a subset of {sorted(self.dataset_names)}")
@@ -144,6 +147,53 @@ class ExperimentConfig:
             raise ConfigError("timing runs every checkpoint in one env, a cnn_lstm needs its own: use latency (per run)")
         if (self.equivariance or self.map_grid) and not any(m.policy == "eam" for m in self.models):
             raise ConfigError("equivariance / map_grid analyse EAM maps: add an 'eam' model")
+
+    def _check_cells(self) -> None:
+        if self.cells is None:
+            return
+        for d, models in self.cells.items():
+            if d not in self.dataset_names:
+                raise ConfigError(f"cells: {d!r} is not one of the datasets {sorted(self.dataset_names)}")
+            if not isinstance(models, list) or not models or not all(isinstance(m, str) for m in models):
+                raise ConfigError(f"cells.{d}: expected a non-empty list of model names, got {models!r}")
+            unknown = sorted(set(models) - self.model_names)
+            if unknown or len(set(models)) < len(models):
+                raise ConfigError(f"cells.{d}: {models} must name distinct models of {sorted(self.model_names)}")
+        unused = sorted(self.dataset_names - set(self.cells)) + sorted(
+            self.model_names - {m for ms in self.cells.values() for m in ms})
+        if unused:
+            raise ConfigError(f"cells: {unused} appear in no cell; add them to one or remove them from the config")
+
+    def runs_cell(self, dataset: str, model: str) -> bool:
+        """Whether the experiment trains ``model`` on ``dataset`` (every pair unless ``cells`` lists them)."""
+        return self.cells is None or model in self.cells.get(dataset, [])
+
+    def subset(self, datasets: set[str] | None = None, models: set[str] | None = None) -> ExperimentConfig:
+        """This experiment with only ``datasets`` x ``models`` (None: all) and what refers to them: their
+        cells, thesis references, other papers' figures, tests and quick subset. A dataset or model left
+        in no cell is dropped; :class:`ConfigError` when no cell is left."""
+        datasets = self.dataset_names if datasets is None else set(datasets)
+        models = self.model_names if models is None else set(models)
+        cells = None
+        if self.cells is not None:
+            cells = {d: [m for m in ms if m in models] for d, ms in self.cells.items() if d in datasets}
+            cells = {d: ms for d, ms in cells.items() if ms}
+            datasets, models = set(cells), {m for ms in cells.values() for m in ms}
+        if not datasets or not models:
+            raise ConfigError(f"{self.name}: no cell of the experiment is left in that subset"
+                              + (f"; its cells are {self.cells}" if self.cells else ""))
+        tests = [dataclasses.replace(t, datasets=t.datasets and [n for n in t.datasets if n in datasets])
+                 for t in self.tests if t.datasets is None or datasets & set(t.datasets)]
+        q = self.quick
+        keep = lambda subset, known: subset and ([n for n in subset if n in known] or None)  # noqa: E731
+        return dataclasses.replace(
+            self, datasets=[d for d in self.datasets if d.name in datasets], models=[m for m in self.models if m.name in models],
+            cells=cells, tests=tests,
+            thesis=[r for r in self.thesis if r.dataset in datasets and r.model in models
+                    and r.test in {t.name for t in tests}],
+            papers=[p for p in self.papers if p.dataset in datasets],
+            quick=dataclasses.replace(q, datasets=keep(q.datasets, datasets), models=keep(q.models, models),
+                                      tests=keep(q.tests, {t.name for t in tests})))
 
     @property
     def dataset_names(self) -> set[str]:
@@ -188,25 +238,15 @@ class ExperimentConfig:
     def for_quick(self) -> ExperimentConfig:
         """The smoke-mode variant: tiny sizes, optional subsets, results in ``<name>_quick``."""
         q = self.quick
-        keep = lambda items, subset: [i for i in items if subset is None or i.name in subset]  # noqa: E731
-        datasets = [
-            dataclasses.replace(d, num_locations=min(d.num_locations, q.num_locations), grasps_per_location=1)
-            for d in keep(self.datasets, q.datasets)
-        ]
-        models = [_quick_model(m, q) for m in keep(self.models, q.models)]
-        kept = {d.name for d in datasets}
-        tests = [dataclasses.replace(t, datasets=t.datasets and [n for n in t.datasets if n in kept])
-                 for t in keep(self.tests, q.tests) if t.datasets is None or kept & set(t.datasets)]
-        names = ({d.name for d in datasets}, {m.name for m in models}, {t.name for t in tests})
-        thesis = [r for r in self.thesis if r.dataset in names[0] and r.model in names[1] and r.test in names[2]]
-        papers = [r for r in self.papers if r.dataset in names[0]]
+        c = self.subset(q.datasets and set(q.datasets), q.models and set(q.models))
+        tests = [t for t in c.tests if q.tests is None or t.name in q.tests]
         return dataclasses.replace(
-            self,
-            datasets=datasets,
-            models=models,
+            c,
+            datasets=[dataclasses.replace(d, num_locations=min(d.num_locations, q.num_locations), grasps_per_location=1)
+                      for d in c.datasets],
+            models=[_quick_model(m, q) for m in c.models],
             tests=tests,
-            thesis=thesis,
-            papers=papers,
+            thesis=[r for r in c.thesis if r.test in {t.name for t in tests}],
             replicates=min(self.replicates, q.replicates),
             eval_episodes=min(self.eval_episodes, q.eval_episodes),
             equivariance=self.equivariance and dataclasses.replace(self.equivariance, scenes=min(self.equivariance.scenes, q.scenes)),

@@ -79,8 +79,9 @@ class Unit:
 
 
 def plan_units(cfg: ExperimentConfig) -> list[Unit]:
-    """Every (dataset, model, replicate) of the experiment, replicate-major so that early results cover all cells."""
-    return [Unit(d.name, m.name, r) for r in range(cfg.replicates) for d in cfg.datasets for m in cfg.models]
+    """Every (dataset, model, replicate) of the experiment's cells, replicate-major so that early results cover all cells."""
+    return [Unit(d.name, m.name, r) for r in range(cfg.replicates) for d in cfg.datasets for m in cfg.models
+            if cfg.runs_cell(d.name, m.name)]
 
 
 def eval_seed(replicate: int) -> int:

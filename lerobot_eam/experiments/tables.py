@@ -97,7 +97,7 @@ def aggregate(cfg: ExperimentConfig, runs: list[dict]) -> list[dict]:
     """One row per (dataset, model, test): rate summaries over replicates, thesis value, wall times."""
     rows = []
     for d in cfg.datasets:
-        for m in cfg.models:
+        for m in (m for m in cfg.models if cfg.runs_cell(d.name, m.name)):
             cell = cell_runs(runs, d.name, m.name, cfg.replicates)
             for t in cfg.tests_for(d.name) if cfg.evaluate else []:
                 evals = [r["tests"][t.name] for r in cell if t.name in r.get("tests", {})]
