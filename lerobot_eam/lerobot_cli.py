@@ -136,13 +136,14 @@ def eval_command(key_args: list[str], output_dir: Path, batch_size: int, async_e
 # ---------------------------------------------------------------------------------------------
 # running
 # ---------------------------------------------------------------------------------------------
-def run_logged(cmd: list[str], log_path: Path, desc: str) -> float:
-    """Run a LeRobot command, its output to ``log_path``; returns wall seconds. Raises with the log tail."""
+def run_logged(cmd: list[str], log_path: Path, desc: str, append: bool = False) -> float:
+    """Run a LeRobot command, its output to ``log_path`` (after what it holds with ``append``);
+    returns wall seconds. Raises with the log tail."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     logger.info("%s: %s (log: %s)", desc, " ".join(cmd), log_path)
     t0 = time.time()
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    with open(log_path, "w") as log:
+    with open(log_path, "a" if append else "w") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT)
         _follow_progress(proc, log_path, desc)
     if proc.returncode != 0:

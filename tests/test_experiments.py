@@ -2,6 +2,7 @@
 
 import copy
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -326,6 +327,37 @@ def test_publishing_while_an_invocation_runs_counts_that_invocation_once(tmp_pat
     assert [i["wall_s"] for i in invs] == [50.0, 400.0] and invs[1]["ran"] == ["b", "c", "d"]
     # Two invocations started in the same second on other machines stay apart.
     assert len(merge_invocations([live], [{**live, "machine": {"cpu": "Other CPU", "cores": 2}}])) == 2
+
+
+@pytest.mark.slow
+def test_an_interrupted_training_resumes_from_its_last_checkpoint_to_the_same_weights(tmp_path):
+    # A session that ends mid-training leaves `last` pointing at an intermediate checkpoint: the
+    # next `run` must go on from it (not take it for the final one, nor start again) and end with
+    # the weights, and the loss curve, of a training that was never stopped.
+    from safetensors.torch import load_file
+
+    data = tiny_config("resume")
+    data["replicates"] = 1
+    data["models"][0].update(steps=4, save_every=2)
+    cfg_path, out = tmp_path / "resume.json", tmp_path / "results"
+    cfg_path.write_text(json.dumps(data))
+    record = out / "resume" / "runs" / "rect2__unet__r0.json"
+    assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
+    train_dir = Path(json.loads(record.read_text())["model"]["train_dir"])
+    ckpts = train_dir / "checkpoints"
+    whole = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
+
+    shutil.rmtree(ckpts / "000004")
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000002")
+    train_dir.with_name(train_dir.name + ".json").unlink()  # the sidecar is written only at the end
+    record.unlink()
+    assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
+    model = json.loads(record.read_text())["model"]
+    assert model["resumed_from_step"] == 2 and not model["reused"]
+    assert [step for step, _ in model["loss_curve"]] == [1.0, 2.0, 3.0, 4.0]  # log_freq 1: each step once
+    resumed = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
+    assert resumed.keys() == whole.keys() and all(torch.equal(resumed[k], whole[k]) for k in whole)
 
 
 @pytest.mark.slow

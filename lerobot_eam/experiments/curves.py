@@ -2,7 +2,8 @@
 
 ``lerobot-train`` logs one line per ``--log_freq`` steps (``step:... loss:<mean over the interval>
 ...``); its step counter is abbreviated past 1000 (``step:2K``), so the ``i``-th logged line is
-taken as step ``(i + 1) * log_freq`` (a run that was not resumed logs every interval once).
+taken as step ``(i + 1) * log_freq``; a resumed run's log is cut back to its checkpoint's step first
+(:func:`cut_log_at_step`), so it too holds every interval once.
 Losses are the policy's own training loss (its ``forward``), in its units.
 """
 
@@ -38,6 +39,21 @@ def read_loss_curve(log: Path, log_freq: int) -> list[list[float]]:
         return []
     text = Path(log).read_text(errors="replace")
     return [[float((i + 1) * log_freq), float(m.group(1))] for i, m in enumerate(_LOSS_LINE.finditer(text))]
+
+
+def cut_log_at_step(log: Path, step: int, log_freq: int) -> None:
+    """Drop what ``log`` holds after its last loss line at or before ``step`` (the steps a resumed
+    training repeats from its checkpoint), so that the lines keep counting ``log_freq`` steps each."""
+    log = Path(log)
+    if not log.exists():
+        return
+    text = log.read_text(errors="replace")
+    ends = [m.end() for m in _LOSS_LINE.finditer(text)][: step // log_freq]
+    cut = 0
+    if ends:
+        newline = text.find("\n", ends[-1])
+        cut = len(text) if newline < 0 else newline + 1
+    log.write_text(text[:cut] + f"[resumed from step {step}]\n")
 
 
 def curve_summary(curve: list[list[float]]) -> dict | None:

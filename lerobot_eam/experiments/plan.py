@@ -144,7 +144,14 @@ class TrainPlan:
 
     @property
     def complete(self) -> bool:
-        return (self.final_checkpoint / "model.safetensors").exists()
+        """Whether the training reached its last step (``last`` also points at every intermediate
+        checkpoint while it runs, so an interrupted run with ``save_every`` is not complete)."""
+        if self.steps is None:
+            return False  # an epoch budget before its dataset exists: nothing can have trained
+        from lerobot.common.train_utils import get_step_identifier
+
+        final = self.train_dir / "checkpoints" / get_step_identifier(self.steps, self.steps) / "pretrained_model"
+        return (final / "model.safetensors").exists()
 
 
 def train_steps(model: ModelSpec, gen: GenerationConfig) -> int | None:

@@ -19,7 +19,7 @@ from pathlib import Path
 from datasets_gen.generate import GenerationConfig, generate, read_generation_record
 from lerobot_eam.envs.configuration import HOME_IMAGE_KEY, PandaGraspConfig
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.curves import log_freq_of, read_loss_curve
+from lerobot_eam.experiments.curves import cut_log_at_step, log_freq_of, read_loss_curve
 from lerobot_eam.experiments.plan import ExperimentPaths, TrainPlan, Unit, eval_seed
 from lerobot_eam.experiments.specs import VELOCITY_EVAL_ENV, ModelSpec, TestSpec
 from lerobot_eam.experiments.store import digest, locked, machine_info, read_json, write_json
@@ -83,11 +83,20 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         else:
             if not plan.cmd:
                 raise RuntimeError(f"{desc}: no training command (an epoch budget needs its dataset generated first)")
-            if plan.train_dir.exists():
-                shutil.rmtree(plan.train_dir)  # an unfinished run: lerobot-train refuses an existing dir
-            train_s = run_logged(list(plan.cmd), log, desc)
+            cmd, resumed_from = list(plan.cmd), resumable_step(plan.train_dir)
+            if resumed_from:
+                # An interrupted run with a saved checkpoint: lerobot-train goes on from it (same
+                # data order and optimizer state) instead of repeating the steps already made.
+                logger.info("%s: resuming from the checkpoint at step %d", desc, resumed_from)
+                cut_log_at_step(log, resumed_from, log_freq_of(cmd) or 1)
+                last = plan.train_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+                cmd = [cmd[0], "--resume=true", f"--config_path={last}"]
+            elif plan.train_dir.exists():
+                shutil.rmtree(plan.train_dir)  # an unfinished run without a checkpoint: lerobot-train refuses the dir
+            train_s = run_logged(cmd, log, desc, append=bool(resumed_from))
             meta = {"train_s": round(train_s, 1), "cmd": list(plan.cmd), "machine": machine_info(),
-                    "threads": os.environ.get("OMP_NUM_THREADS"), "finished_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+                    "threads": os.environ.get("OMP_NUM_THREADS"), "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+                    **({"resumed_from_step": resumed_from} if resumed_from else {})}
             write_json(sidecar, meta)
             reused = False
     cmd = meta.get("cmd") or list(plan.cmd)
@@ -104,8 +113,19 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         "eval_step": plan.eval_step,
         "loss_curve": read_loss_curve(log, log_freq) if log_freq else [],
         "reused": reused,
+        "resumed_from_step": meta.get("resumed_from_step"),
         "log": str(log),
     }
+
+
+def resumable_step(train_dir: Path) -> int:
+    """The step of ``train_dir``'s last saved checkpoint that ``lerobot-train --resume=true`` can go
+    on from (its config and training state are written before ``last`` points at it); 0 for none."""
+    last = Path(train_dir) / "checkpoints" / "last"
+    state = read_json(last / "training_state" / "training_step.json") if last.exists() else None
+    if state is None or not (last / "pretrained_model" / "train_config.json").exists():
+        return 0
+    return int(state.get("step", 0))
 
 
 def _logs_every_metric(log: Path) -> bool:
