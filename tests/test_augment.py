@@ -11,7 +11,7 @@ from conftest import red_mask
 import lerobot_eam  # noqa: F401
 from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
-from lerobot_eam.policies.eam.augment import augment, move_images, move_labels, pixel_affine
+from lerobot_eam.policies.eam.augment import augment, move_images, move_labels, pixel_affine, spin_discs
 from lerobot_eam.workspace import Workspace
 
 
@@ -145,6 +145,53 @@ def test_a_pick_and_place_step_moves_the_pick_and_the_place_together(monkeypatch
     torch.testing.assert_close((place - pick)[:, :2].norm(dim=1), (places - picks)[:, :2].norm(dim=1))  # one rigid move
     torch.testing.assert_close((place - pick)[:, 3], (places - picks)[:, 3])
     assert not torch.allclose(pick, picks)
+
+
+def test_a_spun_disc_is_the_disc_turned_about_the_pick_and_nothing_else_moves():
+    torch.manual_seed(0)
+    img = torch.rand(2, 3, 16, 16)
+    rows, cols = torch.tensor([6.0, 9.0]), torch.tensor([7.0, 5.0])
+    quarter = spin_discs(img, rows, cols, torch.tensor([math.pi / 2, -math.pi / 2]), radius_px=3.0)
+    rr, cc = torch.meshgrid(torch.arange(16.0), torch.arange(16.0), indexing="ij")
+    for i, turn in enumerate((1, -1)):
+        inside = (rr - rows[i]) ** 2 + (cc - cols[i]) ** 2 <= 9.0
+        assert torch.equal(quarter[i][:, ~inside], img[i][:, ~inside])  # outside the disc: untouched
+        window = (slice(None), slice(int(rows[i]) - 3, int(rows[i]) + 4), slice(int(cols[i]) - 3, int(cols[i]) + 4))
+        disc = inside[window[1:]]
+        # a quarter turn about a pixel centre moves whole pixels: the disc's pixels, rotated on the grid
+        torch.testing.assert_close(quarter[i][window][:, disc], torch.rot90(img[i][window], turn, dims=(1, 2))[:, disc])
+    assert torch.allclose(spin_discs(img, rows, cols, torch.zeros(2), 3.0), img, atol=1e-6)
+
+
+def test_place_training_spins_only_the_place_input_and_only_when_asked():
+    from test_pick_place_policy import pick_place_policy
+
+    from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY
+    from lerobot_eam.errors import InvalidConfigError
+
+    picks = torch.tensor([[0.40, 0.10, 0.02, 0.3], [0.60, -0.12, 0.02, -0.4]])
+    places = torch.tensor([[0.55, -0.05, 0.06, 0.1], [0.35, 0.15, 0.06, 0.2]])
+    seen = {}
+    for radius in (0.0, 0.05):
+        policy = pick_place_policy(backbone="C4", place_fields="direct", place_spin_radius_m=radius)
+        images = torch.rand(2, 3, policy.workspace.height_px, policy.workspace.width_px)
+        inputs = []
+        policy._place_logits = lambda x, picks_, keep=inputs, f=policy._place_logits: keep.append(x) or f(x, picks_)
+        policy.train()
+        policy.forward({"observation.images.top_home": images, GRASP_TARGET_KEY: picks, PLACE_TARGET_KEY: places})
+        seen[radius] = (inputs[0][:, :3], images, policy.workspace)
+    x, images, _ = seen[0.0]
+    assert torch.equal(x, images)  # off by default: the place map trains on the pick map's image
+    x, images, ws = seen[0.05]
+    changed = (x != images).any(dim=1)
+    assert changed.any()
+    rows, cols = torch.nonzero(changed, as_tuple=True)[1:]
+    for b in range(2):  # every changed pixel lies in the 5 cm disc about that sample's pick
+        pr, pc = ws.world_to_pixel(float(picks[b, 0]), float(picks[b, 1]))
+        rr, cc = torch.nonzero(changed[b], as_tuple=True)
+        assert ((rr - pr) ** 2 + (cc - pc) ** 2).max().sqrt() <= 0.05 / min(ws.metres_per_px) + 1e-6
+    with pytest.raises(InvalidConfigError, match="policy.place_spin_radius_m must be metres"):
+        pick_place_policy(place_spin_radius_m=-0.01)
 
 
 @pytest.mark.parametrize("kwargs, words", [({"augment_rotation_deg": -5.0}, "policy.augment_rotation_deg must be degrees in [0, 180]"),

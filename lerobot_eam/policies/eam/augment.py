@@ -100,6 +100,31 @@ def augment(workspace: Workspace, images: Tensor, depth: Tensor | None, labels: 
     return move_images(images, workspace, theta, shift), out_depth, out_labels
 
 
+def spin_discs(images: Tensor, rows: Tensor, cols: Tensor, angle_rad: Tensor, radius_px: float) -> Tensor:
+    """Images (B, C, H, W) with the disc of ``radius_px`` about pixel ``(rows, cols)`` (B,) (continuous,
+    integer = pixel centre) turned by ``angle_rad`` (B,), counter-clockwise as displayed, about its centre
+    (bilinear), the rest unchanged.
+
+    Place training turns the held object this way: its place is the slot's pose modulo the object's
+    symmetry, whatever the object's own yaw (the expert holds every object aligned with its faces),
+    so from few demonstrations the place map must not learn the object's yaw as a cue. The env lays
+    objects out with their bounding circles 4.5 cm apart, so a disc a little wider than the held
+    object's circle holds it and the table only.
+    """
+    b, _, h, w = images.shape
+    dev, dt = images.device, torch.float32
+    r = torch.arange(h, dtype=dt, device=dev).view(1, h, 1) - rows.to(dev, dt).view(b, 1, 1)
+    c = torch.arange(w, dtype=dt, device=dev).view(1, 1, w) - cols.to(dev, dt).view(b, 1, 1)
+    cos, sin = torch.cos(angle_rad).to(dev, dt).view(b, 1, 1), torch.sin(angle_rad).to(dev, dt).view(b, 1, 1)
+    src_r = rows.to(dev, dt).view(b, 1, 1) + cos * r + sin * c  # output pixel <- source turned by -angle
+    src_c = cols.to(dev, dt).view(b, 1, 1) - sin * r + cos * c
+    grid = torch.stack([(src_c + 0.5) / w * 2 - 1, (src_r + 0.5) / h * 2 - 1], dim=-1)
+    turned = torch.nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="border",
+                                             align_corners=False).to(images.dtype)
+    inside = (r * r + c * c <= radius_px * radius_px)[:, None]
+    return torch.where(inside, turned, images)
+
+
 def augment_batch(cfg, workspace: Workspace, images: Tensor, depth: Tensor | None,
                   labels: list[Tensor]) -> tuple[Tensor, Tensor | None, list[Tensor]]:
     """:func:`augment` with an :class:`~.configuration_eam.EAMConfig`'s ``augment_rotation_deg`` and
@@ -109,4 +134,5 @@ def augment_batch(cfg, workspace: Workspace, images: Tensor, depth: Tensor | Non
     return augment(workspace, images, depth, labels, cfg.augment_rotation_deg, cfg.augment_shift_m, AUGMENT_MARGIN_M)
 
 
-__all__ = ["AUGMENT_MARGIN_M", "augment", "augment_batch", "draw_moves", "move_images", "move_labels", "pixel_affine"]
+__all__ = ["AUGMENT_MARGIN_M", "augment", "augment_batch", "draw_moves", "move_images", "move_labels", "pixel_affine",
+           "spin_discs"]
