@@ -11,7 +11,7 @@ from conftest import red_mask
 import lerobot_eam  # noqa: F401
 from lerobot_eam.envs.configuration import PandaGraspConfig
 from lerobot_eam.envs.panda_grasp import PandaGraspEnv
-from lerobot_eam.policies.eam.augment import augment, move_images, move_labels, pixel_affine, spin_discs
+from lerobot_eam.policies.eam.augment import augment, free_centres, move_discs, move_images, move_labels, pixel_affine
 from lerobot_eam.workspace import Workspace
 
 
@@ -147,11 +147,11 @@ def test_a_pick_and_place_step_moves_the_pick_and_the_place_together(monkeypatch
     assert not torch.allclose(pick, picks)
 
 
-def test_a_spun_disc_is_the_disc_turned_about_the_pick_and_nothing_else_moves():
+def test_a_turned_disc_is_the_disc_turned_about_the_pick_and_nothing_else_moves():
     torch.manual_seed(0)
     img = torch.rand(2, 3, 16, 16)
     rows, cols = torch.tensor([6.0, 9.0]), torch.tensor([7.0, 5.0])
-    quarter = spin_discs(img, rows, cols, torch.tensor([math.pi / 2, -math.pi / 2]), radius_px=3.0)
+    quarter = move_discs(img, rows, cols, torch.tensor([math.pi / 2, -math.pi / 2]), radius_px=3.0)
     rr, cc = torch.meshgrid(torch.arange(16.0), torch.arange(16.0), indexing="ij")
     for i, turn in enumerate((1, -1)):
         inside = (rr - rows[i]) ** 2 + (cc - cols[i]) ** 2 <= 9.0
@@ -160,10 +160,21 @@ def test_a_spun_disc_is_the_disc_turned_about_the_pick_and_nothing_else_moves():
         disc = inside[window[1:]]
         # a quarter turn about a pixel centre moves whole pixels: the disc's pixels, rotated on the grid
         torch.testing.assert_close(quarter[i][window][:, disc], torch.rot90(img[i][window], turn, dims=(1, 2))[:, disc])
-    assert torch.allclose(spin_discs(img, rows, cols, torch.zeros(2), 3.0), img, atol=1e-6)
+    assert torch.allclose(move_discs(img, rows, cols, torch.zeros(2), 3.0), img, atol=1e-6)
 
 
-def test_place_training_spins_only_the_place_input_and_only_when_asked():
+def test_a_moved_disc_shows_the_object_at_its_new_centre_and_table_where_it_was():
+    img = torch.full((1, 3, 20, 20), 0.5)
+    img[0, 0, 4:7, 4:7] = 1.0  # a red 3x3 object centred at (5, 5) on a grey table
+    out = move_discs(img, torch.tensor([5.0]), torch.tensor([5.0]), torch.zeros(1), 2.5, torch.tensor([14.0]), torch.tensor([12.0]))
+    assert torch.equal(out[0, :, 13:16, 11:14], img[0, :, 4:7, 4:7])  # the object, whole pixels moved
+    assert torch.equal(out[0, :, 4:7, 4:7], torch.full((3, 3, 3), 0.5))  # the table where it lay
+    rows, cols, found = free_centres(20, 20, torch.tensor([10.0]), torch.tensor([10.0]), radius_px=3.0, tries=64)
+    assert found.all() and 3.0 <= rows.item() <= 16.0 and 3.0 <= cols.item() <= 16.0
+    assert math.hypot(rows.item() - 10.0, cols.item() - 10.0) >= 6.0  # the disc misses the place's object
+
+
+def test_place_training_moves_only_the_place_input_with_its_pick_and_only_when_asked():
     from test_pick_place_policy import pick_place_policy
 
     from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY
@@ -172,26 +183,30 @@ def test_place_training_spins_only_the_place_input_and_only_when_asked():
     picks = torch.tensor([[0.40, 0.10, 0.02, 0.3], [0.60, -0.12, 0.02, -0.4]])
     places = torch.tensor([[0.55, -0.05, 0.06, 0.1], [0.35, 0.15, 0.06, 0.2]])
     seen = {}
-    for radius in (0.0, 0.05):
-        policy = pick_place_policy(backbone="C4", place_fields="direct", place_spin_radius_m=radius)
+    for kw in ({}, {"place_held_radius_m": 0.05}, {"place_held_radius_m": 0.05, "place_held_move": True}):
+        policy = pick_place_policy(backbone="C4", place_fields="direct", **kw)
         images = torch.rand(2, 3, policy.workspace.height_px, policy.workspace.width_px)
         inputs = []
-        policy._place_logits = lambda x, picks_, keep=inputs, f=policy._place_logits: keep.append(x) or f(x, picks_)
+        policy._place_logits = lambda x, p, keep=inputs, f=policy._place_logits: keep.append((x, p)) or f(x, p)
         policy.train()
         policy.forward({"observation.images.top_home": images, GRASP_TARGET_KEY: picks, PLACE_TARGET_KEY: places})
-        seen[radius] = (inputs[0][:, :3], images, policy.workspace)
-    x, images, _ = seen[0.0]
-    assert torch.equal(x, images)  # off by default: the place map trains on the pick map's image
-    x, images, ws = seen[0.05]
+        seen[len(kw)] = (inputs[0][0][:, :3], inputs[0][1], images, policy.workspace)
+    x, p, images, _ = seen[0]
+    assert torch.equal(x, images) and torch.equal(p, picks)  # off by default: the place map trains on the data
+    x, p, images, ws = seen[1]
     changed = (x != images).any(dim=1)
-    assert changed.any()
-    rows, cols = torch.nonzero(changed, as_tuple=True)[1:]
-    for b in range(2):  # every changed pixel lies in the 5 cm disc about that sample's pick
+    assert changed.any() and torch.equal(p, picks)
+    for b in range(2):  # turned only: every changed pixel lies in the 5 cm disc about that sample's pick
         pr, pc = ws.world_to_pixel(float(picks[b, 0]), float(picks[b, 1]))
         rr, cc = torch.nonzero(changed[b], as_tuple=True)
         assert ((rr - pr) ** 2 + (cc - pc) ** 2).max().sqrt() <= 0.05 / min(ws.metres_per_px) + 1e-6
-    with pytest.raises(InvalidConfigError, match="policy.place_spin_radius_m must be metres"):
-        pick_place_policy(place_spin_radius_m=-0.01)
+    x, p, images, ws = seen[2]  # moved: the place map is told the pick where the object now lies, away from the place
+    assert not torch.allclose(p[:, :2], picks[:, :2]) and torch.equal(p[:, 2:], picks[:, 2:])
+    assert ((p[:, :2] - places[:, :2]).norm(dim=1) >= 2 * 0.05 - 0.01).all()
+    with pytest.raises(InvalidConfigError, match="policy.place_held_radius_m must be metres"):
+        pick_place_policy(place_held_radius_m=-0.01)
+    with pytest.raises(InvalidConfigError, match="give its radius"):
+        pick_place_policy(place_held_move=True)
 
 
 @pytest.mark.parametrize("kwargs, words", [({"augment_rotation_deg": -5.0}, "policy.augment_rotation_deg must be degrees in [0, 180]"),

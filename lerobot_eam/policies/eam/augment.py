@@ -100,29 +100,50 @@ def augment(workspace: Workspace, images: Tensor, depth: Tensor | None, labels: 
     return move_images(images, workspace, theta, shift), out_depth, out_labels
 
 
-def spin_discs(images: Tensor, rows: Tensor, cols: Tensor, angle_rad: Tensor, radius_px: float) -> Tensor:
+def move_discs(images: Tensor, rows: Tensor, cols: Tensor, angle_rad: Tensor, radius_px: float,
+               to_rows: Tensor | None = None, to_cols: Tensor | None = None) -> Tensor:
     """Images (B, C, H, W) with the disc of ``radius_px`` about pixel ``(rows, cols)`` (B,) (continuous,
     integer = pixel centre) turned by ``angle_rad`` (B,), counter-clockwise as displayed, about its centre
-    (bilinear), the rest unchanged.
+    (bilinear) and put down centred at ``(to_rows, to_cols)`` (default: where it was); where it was and
+    is no longer, the image's per-channel median (the table). The rest is unchanged.
 
-    Place training turns the held object this way: its place is the slot's pose modulo the object's
-    symmetry, whatever the object's own yaw (the expert holds every object aligned with its faces),
-    so from few demonstrations the place map must not learn the object's yaw as a cue. The env lays
-    objects out with their bounding circles 4.5 cm apart, so a disc a little wider than the held
-    object's circle holds it and the table only.
+    Place training moves the held object this way: its place is the slot's pose modulo the object's
+    symmetry, whatever the object's own yaw and wherever it lies (the expert holds every object
+    aligned with its faces), so from few demonstrations the place map must not learn either as a
+    cue. The env lays objects out with their bounding circles 4.5 cm apart, so a disc a little wider
+    than the held object's circle holds it and the table only.
     """
     b, _, h, w = images.shape
     dev, dt = images.device, torch.float32
-    r = torch.arange(h, dtype=dt, device=dev).view(1, h, 1) - rows.to(dev, dt).view(b, 1, 1)
-    c = torch.arange(w, dtype=dt, device=dev).view(1, 1, w) - cols.to(dev, dt).view(b, 1, 1)
+    rows, cols = rows.to(dev, dt).view(b, 1, 1), cols.to(dev, dt).view(b, 1, 1)
+    to_rows = rows if to_rows is None else to_rows.to(dev, dt).view(b, 1, 1)
+    to_cols = cols if to_cols is None else to_cols.to(dev, dt).view(b, 1, 1)
+    grid_r = torch.arange(h, dtype=dt, device=dev).view(1, h, 1)
+    grid_c = torch.arange(w, dtype=dt, device=dev).view(1, 1, w)
+    r, c = grid_r - to_rows, grid_c - to_cols  # offsets from the new centre
     cos, sin = torch.cos(angle_rad).to(dev, dt).view(b, 1, 1), torch.sin(angle_rad).to(dev, dt).view(b, 1, 1)
-    src_r = rows.to(dev, dt).view(b, 1, 1) + cos * r + sin * c  # output pixel <- source turned by -angle
-    src_c = cols.to(dev, dt).view(b, 1, 1) - sin * r + cos * c
+    src_r, src_c = rows + cos * r + sin * c, cols - sin * r + cos * c  # output pixel <- source turned by -angle
     grid = torch.stack([(src_c + 0.5) / w * 2 - 1, (src_r + 0.5) / h * 2 - 1], dim=-1)
-    turned = torch.nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="border",
-                                             align_corners=False).to(images.dtype)
-    inside = (r * r + c * c <= radius_px * radius_px)[:, None]
-    return torch.where(inside, turned, images)
+    moved = torch.nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="border",
+                                            align_corners=False).to(images.dtype)
+    table = images.flatten(2).median(dim=2).values[:, :, None, None].expand_as(images)
+    was = ((grid_r - rows) ** 2 + (grid_c - cols) ** 2 <= radius_px * radius_px)[:, None]
+    now = (r * r + c * c <= radius_px * radius_px)[:, None]
+    return torch.where(now, moved, torch.where(was, table, images))
+
+
+def free_centres(height_px: int, width_px: int, avoid_rows: Tensor, avoid_cols: Tensor, radius_px: float,
+                 tries: int = 32) -> tuple[Tensor, Tensor, Tensor]:
+    """Per sample, a random pixel centre (rows, cols) (B,) whose ``radius_px`` disc lies inside the image
+    and is at least ``2 radius_px`` from ``(avoid_rows, avoid_cols)`` (the place: the disc then misses
+    the slot's object), and whether one was found in ``tries`` draws (B,) bool (else the first draw)."""
+    b = avoid_rows.shape[0]
+    rr = radius_px + torch.rand(b, tries) * (height_px - 1 - 2 * radius_px)
+    cc = radius_px + torch.rand(b, tries) * (width_px - 1 - 2 * radius_px)
+    ok = (rr - avoid_rows.float().cpu()[:, None]) ** 2 + (cc - avoid_cols.float().cpu()[:, None]) ** 2 >= (2 * radius_px) ** 2
+    first = torch.where(ok.any(dim=1), ok.float().argmax(dim=1), torch.zeros(b, dtype=torch.long))
+    pick = torch.arange(b)
+    return rr[pick, first], cc[pick, first], ok.any(dim=1)
 
 
 def augment_batch(cfg, workspace: Workspace, images: Tensor, depth: Tensor | None,
@@ -135,4 +156,4 @@ def augment_batch(cfg, workspace: Workspace, images: Tensor, depth: Tensor | Non
 
 
 __all__ = ["AUGMENT_MARGIN_M", "augment", "augment_batch", "draw_moves", "move_images", "move_labels", "pixel_affine",
-           "spin_discs"]
+           "free_centres", "move_discs"]

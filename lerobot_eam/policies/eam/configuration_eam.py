@@ -116,13 +116,12 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
             and weighted by ``place_loss_weight``; the place z is the depth at the place pixel plus
             the pick's z plus ``place_clearance_m`` with ``use_depth``, else a learned channel.
             ``place_fields``: key / query as ``"scalar"`` (group-pooled) or ``"regular"`` (G-CNN orientation) fields, or ``"direct"`` (no correlation: the place orientation map from the image and a pick marker).
-            ``place_spin_radius_m`` > 0: the place map trains on images whose disc of that radius about
-            the pick is turned at random (:func:`~.augment.spin_discs`: how the held object lies must not set its place).
-            ``select_action`` picks or places by the gripper state (holding: between
-            ``holding_gripper_min`` and ``holding_gripper_max``, 0 open .. 1 closed), plays the
-            expert's ``pick_place_schedule`` and stops after ``primitives`` primitives (None: read
-            from the dataset's ``primitive_index`` at training start, and saved)
-            (:mod:`~lerobot_eam.policies.eam.action_head`).
+            ``place_held_radius_m`` > 0: the place map trains on images whose disc of that radius about the pick is turned
+            at random and, with ``place_held_move``, moved to a free spot (:func:`~.augment.move_discs`).
+            ``select_action`` picks or places by the gripper state (holding: between ``holding_gripper_min``
+            and ``holding_gripper_max``, 0 open .. 1 closed), plays the expert's ``pick_place_schedule`` and stops
+            after ``primitives`` primitives (None: read from the dataset's ``primitive_index`` at training start,
+            and saved) (:mod:`~lerobot_eam.policies.eam.action_head`).
         calibration, calibration_data, rectify_height_m: a perspective camera's ``calibration.json``
             (path; read into ``calibration_data``, saved with the config, and the path cleared) and the
             plane height (m above the table; None: ``2 * grasp_height_m``, the nominal object's top) its images are rectified onto the
@@ -176,7 +175,8 @@ class EAMConfig(PolicyConfigMixin, PreTrainedConfig, WorkspaceConfig):
     place_feature_dim: int = 4
     place_fields: str = "scalar"
     place_loss_weight: float = 1.0
-    place_spin_radius_m: float = 0.0
+    place_held_radius_m: float = 0.0
+    place_held_move: bool = False
     place_clearance_m: float = 0.003
     pick_place_schedule: PickPlaceSchedule = field(default_factory=PickPlaceSchedule)
     primitives: int | None = None

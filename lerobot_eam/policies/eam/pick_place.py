@@ -21,7 +21,7 @@ from torch import Tensor
 from lerobot_eam.envs.features import GRASP_TARGET_KEY, PLACE_TARGET_KEY, PRIMITIVE_INDEX_KEY, TCP_DIM
 
 from .action_head import PickPlaceActor
-from .augment import augment_batch, spin_discs
+from .augment import augment_batch, free_centres, move_discs
 from .decode import LEARNED_HEIGHT_UNIT_M, decode_height, peak_cells, values_at_pixels
 from .maps import eam_loss, height_loss, make_orientation_targets, prior_logit
 from .overlays import write_overlays
@@ -132,7 +132,8 @@ class PickPlaceMixin:
         x = self._network_input(images, depth)
         out = self.backbone(x) if self.training else self.exported_backbone()(x)
         logits, height = (out[:, :-1], out[:, -1:]) if self.learns_height else (out, None)
-        place_logits, place_h = self._place_logits(self._spun_input(images, depth, pick) if self.training else x, pick)
+        place_in, place_picks = self._held_moved(images, depth, pick, place) if self.training else (x, pick)
+        place_logits, place_h = self._place_logits(place_in, place_picks)
         every = torch.ones(pick.shape[0], dtype=torch.bool, device=pick.device)
         losses, info = [], {}
         for name, lg, h, label, weight in (("pick", logits, height, pick, 1.0), ("place", place_logits, place_h, place, cfg.place_loss_weight)):
@@ -153,17 +154,26 @@ class PickPlaceMixin:
         info["decode_error_mm"] = info["pick_decode_error_mm"]
         return losses[0] + losses[1], info
 
-    def _spun_input(self, images: Tensor, depth: Tensor | None, picks: Tensor) -> Tensor:
-        """The place network's training input: the held object's disc (``place_spin_radius_m`` about
-        each pick) turned by a random angle in image and depth (:func:`.augment.spin_discs`)."""
-        radius_m = self.config.place_spin_radius_m
-        if not radius_m:
-            return self._network_input(images, depth)
-        rows, cols, _ = pick_pixels(self.workspace, picks[:, [0, 1, 3]])
-        angle = (torch.rand(picks.shape[0]) * 2 * math.pi).to(images.device)
-        radius_px = radius_m / min(self.workspace.metres_per_px)
-        spun = [None if t is None else spin_discs(t, rows, cols, angle, radius_px) for t in (images, depth)]
-        return self._network_input(*spun)
+    def _held_moved(self, images: Tensor, depth: Tensor | None, picks: Tensor, places: Tensor) -> tuple[Tensor, Tensor]:
+        """The place network's training input and picks: the held object's disc (``place_held_radius_m``
+        about each pick) turned by a random angle and, with ``place_held_move``, put down at a random
+        free spot, in image and depth (:func:`.augment.move_discs`); the picks moved with it."""
+        cfg, ws = self.config, self.workspace
+        if not cfg.place_held_radius_m:
+            return self._network_input(images, depth), picks
+        rows, cols, _ = pick_pixels(ws, picks[:, [0, 1, 3]])
+        angle = torch.rand(picks.shape[0]) * 2 * math.pi
+        radius_px = cfg.place_held_radius_m / min(ws.metres_per_px)
+        to_rows, to_cols, picks = rows, cols, picks.clone()
+        if cfg.place_held_move:
+            place_rows, place_cols, _ = pick_pixels(ws, places[:, [0, 1, 3]])
+            to_rows, to_cols, found = free_centres(ws.height_px, ws.width_px, place_rows, place_cols, radius_px)
+            to_rows, to_cols = torch.where(found, to_rows, rows.float().cpu()), torch.where(found, to_cols, cols.float().cpu())
+            x_m, y_m = ws.pixel_to_world(to_rows.double().numpy(), to_cols.double().numpy())
+            picks[:, 0], picks[:, 1] = torch.as_tensor(x_m).to(picks), torch.as_tensor(y_m).to(picks)
+        moved = [None if t is None else move_discs(t, rows, cols, angle.to(t.device), radius_px, to_rows, to_cols)
+                 for t in (images, depth)]
+        return self._network_input(*moved), picks
 
     def _place_logits(self, x: Tensor, picks: Tensor) -> tuple[Tensor, Tensor | None]:
         """Place logits (B, K, H, W) and the learned release height (B, 1, H, W) or None, given the network input and picks (B, 4)."""

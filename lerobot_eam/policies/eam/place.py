@@ -72,9 +72,9 @@ from lerobot_eam.workspace import Workspace
 
 # What the key and query features are (module docstring): group-pooled scalars or regular fields.
 PLACE_FIELDS = ("scalar", "regular", "direct")
-# Largest disc the place training turns about the pick, metres: the env keeps other objects' bounding
+# Largest disc about the pick that place training turns and moves, metres: the env keeps other objects' bounding
 # circles MIN_OBJECT_GAP_M + FINGER_CLEARANCE_M (4.5 cm) beyond the held one's (<= 4.8 cm).
-MAX_SPIN_RADIUS_M = 0.09
+MAX_HELD_RADIUS_M = 0.09
 # Width of the pick marker of direct place maps, pixels (the pick map's Gaussian target's).
 PICK_MARKER_SIGMA_PX = 1.0
 
@@ -279,9 +279,12 @@ def check_pick_place_values(cfg) -> None:
         raise ValueError(f"policy.place_fields=regular averages each kernel with its half turn (a parallel-jaw pick "
                          f"is defined mod 180 deg), which {cfg.backbone} does not contain: use an even n (C4, C8, D4, "
                          "...) or --policy.place_fields=scalar")
-    if not (math.isfinite(cfg.place_spin_radius_m) and 0 <= cfg.place_spin_radius_m <= MAX_SPIN_RADIUS_M):
-        raise ValueError(f"policy.place_spin_radius_m must be metres in [0, {MAX_SPIN_RADIUS_M}] (0: off; about the held "
-                         f"object's bounding radius plus a margin, e.g. 0.055), got {cfg.place_spin_radius_m!r}")
+    if not (math.isfinite(cfg.place_held_radius_m) and 0 <= cfg.place_held_radius_m <= MAX_HELD_RADIUS_M):
+        raise ValueError(f"policy.place_held_radius_m must be metres in [0, {MAX_HELD_RADIUS_M}] (0: off; about the held "
+                         f"object's bounding radius plus a margin, e.g. 0.055), got {cfg.place_held_radius_m!r}")
+    if cfg.place_held_move and not cfg.place_held_radius_m:
+        raise ValueError("policy.place_held_move=true moves the held object's disc: give its radius, e.g. "
+                         "--policy.place_held_radius_m=0.055")
     for name in ("place_loss_weight", "place_clearance_m"):
         if not (math.isfinite(getattr(cfg, name)) and getattr(cfg, name) >= 0):
             raise ValueError(f"policy.{name} must be finite and >= 0, got {getattr(cfg, name)!r}")
