@@ -14,7 +14,7 @@ from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.archive import restore_records
 from lerobot_eam.experiments.errors import error_samples, pooled_errors
 from lerobot_eam.experiments.plan import ExperimentPaths, plan_units
-from lerobot_eam.experiments.report import current_invocations, run_compute_s, write_report
+from lerobot_eam.experiments.report import current_invocations, run_compute_s, runs_compute_s, write_report
 from lerobot_eam.experiments.runner import _write_invocation
 from lerobot_eam.experiments.store import merge_invocations, read_json, write_json
 from lerobot_eam.experiments.tables import (
@@ -715,6 +715,13 @@ def test_wall_time_counts_only_invocations_that_wrote_the_current_runs():
 def test_run_compute_sums_training_and_every_evaluation():
     run = {"model": {"train_s": 180.0, "reused": True}, "tests": {"a": {"eval_s": 20.5}, "b": {"eval_s": None}}}
     assert run_compute_s(run) == 200.5
+
+
+def test_checkpoints_of_one_training_count_its_time_once():
+    # velocity_convergence's three rows evaluate checkpoints of one 6000-step training.
+    runs = [{"model": {"train_s": 6000.0, "train_dir": "t/a"}, "tests": {"x": {"eval_s": 100.0}}} for _ in range(3)]
+    other = {"model": {"train_s": 50.0, "train_dir": "t/b"}, "tests": {}}
+    assert runs_compute_s(runs + [other]) == 6000.0 + 300.0 + 50.0
 
 
 def test_published_records_hold_no_machine_path_even_through_a_symlinked_cache(tmp_path):

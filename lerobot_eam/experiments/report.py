@@ -157,7 +157,7 @@ def render_results_section(cfg: ExperimentConfig, exp_dir: Path, body: str | Non
     manifest = read_json(exp_dir / "manifest.json") or {"invocations": []}
     inv = manifest["invocations"]
     machines = {machine_kind(i["machine"]) for i in inv} | {machine_kind(r["machine"]) for r in runs}
-    compute = sum(run_compute_s(r) for r in runs)
+    compute = runs_compute_s(runs)
     compute_note = (f"the {len(runs)} run(s) cost {compute:.0f} s of single-thread compute summed (training + "
                     "evaluation, counted once where a cache entry was reused)")
     lines = [f"## {_title(cfg)}" + (" — QUICK smoke run" if cfg.quick_mode else ""), ""]
@@ -195,6 +195,19 @@ def run_compute_s(run: dict) -> float:
     return float((run.get("model") or {}).get("train_s") or 0.0) + float(evals)
 
 
+def runs_compute_s(runs: list[dict]) -> float:
+    """:func:`run_compute_s` summed over ``runs``, each training counted once: runs that evaluate
+    checkpoints of one training (models differing only in ``eval_step``) share its ``train_dir``."""
+    seen, total = set(), 0.0
+    for run in runs:
+        train_dir = (run.get("model") or {}).get("train_dir")
+        total += run_compute_s(run)
+        if train_dir is not None and train_dir in seen:
+            total -= float(run["model"].get("train_s") or 0.0)
+        seen.add(train_dir)
+    return total
+
+
 def current_invocations(invocations: list[dict], runs: list[dict]) -> list[dict]:
     """The invocations during which at least one of ``runs`` finished.
 
@@ -224,4 +237,4 @@ def _hms(seconds: float) -> str:
     return f"{h} h {rem // 60:02d} min" if h else f"{rem // 60} min {rem % 60:02d} s"
 
 
-__all__ = ["current_invocations", "publish", "render_results_section", "run_compute_s", "write_report"]
+__all__ = ["current_invocations", "publish", "render_results_section", "run_compute_s", "runs_compute_s", "write_report"]
