@@ -153,6 +153,15 @@ class TrainPlan:
         final = self.train_dir / "checkpoints" / get_step_identifier(self.steps, self.steps) / "pretrained_model"
         return (final / "model.safetensors").exists()
 
+    @property
+    def resumable_step(self) -> int:
+        """The step of the last saved checkpoint (``checkpoints/last``) that ``lerobot-train --resume=true``
+        can go on from (its config and training state are written before ``last`` points at it); 0 for none."""
+        state = read_json(self.final_checkpoint.parent / "training_state" / "training_step.json")
+        if state is None or not (self.final_checkpoint / "train_config.json").exists():
+            return 0
+        return int(state.get("step", 0))
+
 
 def train_steps(model: ModelSpec, gen: GenerationConfig) -> int | None:
     """``model``'s optimizer updates on ``gen``'s dataset: its ``steps``, or its ``epochs`` over the

@@ -83,14 +83,13 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         else:
             if not plan.cmd:
                 raise RuntimeError(f"{desc}: no training command (an epoch budget needs its dataset generated first)")
-            cmd, resumed_from = list(plan.cmd), resumable_step(plan.train_dir)
+            cmd, resumed_from = list(plan.cmd), plan.resumable_step
             if resumed_from:
                 # An interrupted run with a saved checkpoint: lerobot-train goes on from it (same
                 # data order and optimizer state) instead of repeating the steps already made.
                 logger.info("%s: resuming from the checkpoint at step %d", desc, resumed_from)
                 cut_log_at_step(log, resumed_from, log_freq_of(cmd) or 1)
-                last = plan.train_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-                cmd = [cmd[0], "--resume=true", f"--config_path={last}"]
+                cmd = [cmd[0], "--resume=true", f"--config_path={plan.final_checkpoint / 'train_config.json'}"]
             elif plan.train_dir.exists():
                 shutil.rmtree(plan.train_dir)  # an unfinished run without a checkpoint: lerobot-train refuses the dir
             train_s = run_logged(cmd, log, desc, append=bool(resumed_from))
@@ -116,16 +115,6 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         "resumed_from_step": meta.get("resumed_from_step"),
         "log": str(log),
     }
-
-
-def resumable_step(train_dir: Path) -> int:
-    """The step of ``train_dir``'s last saved checkpoint that ``lerobot-train --resume=true`` can go
-    on from (its config and training state are written before ``last`` points at it); 0 for none."""
-    last = Path(train_dir) / "checkpoints" / "last"
-    state = read_json(last / "training_state" / "training_step.json") if last.exists() else None
-    if state is None or not (last / "pretrained_model" / "train_config.json").exists():
-        return 0
-    return int(state.get("step", 0))
 
 
 def _logs_every_metric(log: Path) -> bool:

@@ -69,10 +69,17 @@ def move_images(images: Tensor, workspace: Workspace, theta_rad: Tensor, shift_m
     cos, sin = torch.cos(theta_rad).to(dev, dt)[:, None], torch.sin(theta_rad).to(dev, dt)[:, None]
     src = c + torch.stack([cos * d[..., 0] + sin * d[..., 1], -sin * d[..., 0] + cos * d[..., 1]], dim=-1)
     pix = src @ torch.as_tensor(a.T, dtype=dt, device=dev) + torch.as_tensor(off, dtype=dt, device=dev)
+    return sample_pixels(images, pix[..., 0].reshape(b, h, w), pix[..., 1].reshape(b, h, w))
+
+
+def sample_pixels(images: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
+    """``images`` (B, C, H, W) read (bilinear, the border repeated beyond it) at the continuous pixel
+    positions ``rows``, ``cols`` (B, H', W'; integer = pixel centre): a (B, C, H', W') image."""
+    h, w = images.shape[-2:]
     # grid_sample (align_corners=False): x along columns, y along rows, both in [-1, 1] over the pixel edges
-    grid = torch.stack([(pix[..., 1] + 0.5) / w * 2 - 1, (pix[..., 0] + 0.5) / h * 2 - 1], dim=-1).reshape(b, h, w, 2)
-    return torch.nn.functional.grid_sample(images.float(), grid.to(torch.float32), mode="bilinear",
-                                           padding_mode="border", align_corners=False).to(images.dtype)
+    grid = torch.stack([(cols + 0.5) / w * 2 - 1, (rows + 0.5) / h * 2 - 1], dim=-1).to(torch.float32)
+    return torch.nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="border",
+                                           align_corners=False).to(images.dtype)
 
 
 def draw_moves(batch_size: int, max_rotation_deg: float, max_shift_m: float, device: torch.device) -> tuple[Tensor, Tensor]:
@@ -122,10 +129,8 @@ def move_discs(images: Tensor, rows: Tensor, cols: Tensor, angle_rad: Tensor, ra
     grid_c = torch.arange(w, dtype=dt, device=dev).view(1, 1, w)
     r, c = grid_r - to_rows, grid_c - to_cols  # offsets from the new centre
     cos, sin = torch.cos(angle_rad).to(dev, dt).view(b, 1, 1), torch.sin(angle_rad).to(dev, dt).view(b, 1, 1)
-    src_r, src_c = rows + cos * r + sin * c, cols - sin * r + cos * c  # output pixel <- source turned by -angle
-    grid = torch.stack([(src_c + 0.5) / w * 2 - 1, (src_r + 0.5) / h * 2 - 1], dim=-1)
-    moved = torch.nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="border",
-                                            align_corners=False).to(images.dtype)
+    # output pixel <- source turned by -angle about the old centre
+    moved = sample_pixels(images, rows + cos * r + sin * c, cols - sin * r + cos * c)
     table = images.flatten(2).median(dim=2).values[:, :, None, None].expand_as(images)
     was = ((grid_r - rows) ** 2 + (grid_c - cols) ** 2 <= radius_px * radius_px)[:, None]
     now = (r * r + c * c <= radius_px * radius_px)[:, None]
@@ -141,9 +146,8 @@ def free_centres(height_px: int, width_px: int, avoid_rows: Tensor, avoid_cols: 
     rr = radius_px + torch.rand(b, tries) * (height_px - 1 - 2 * radius_px)
     cc = radius_px + torch.rand(b, tries) * (width_px - 1 - 2 * radius_px)
     ok = (rr - avoid_rows.float().cpu()[:, None]) ** 2 + (cc - avoid_cols.float().cpu()[:, None]) ** 2 >= (2 * radius_px) ** 2
-    first = torch.where(ok.any(dim=1), ok.float().argmax(dim=1), torch.zeros(b, dtype=torch.long))
-    pick = torch.arange(b)
-    return rr[pick, first], cc[pick, first], ok.any(dim=1)
+    first = ok.float().argmax(dim=1)  # the first free draw; draw 0 where none is
+    return rr[torch.arange(b), first], cc[torch.arange(b), first], ok.any(dim=1)
 
 
 def augment_batch(cfg, workspace: Workspace, images: Tensor, depth: Tensor | None,
@@ -156,4 +160,4 @@ def augment_batch(cfg, workspace: Workspace, images: Tensor, depth: Tensor | Non
 
 
 __all__ = ["AUGMENT_MARGIN_M", "augment", "augment_batch", "draw_moves", "move_images", "move_labels", "pixel_affine",
-           "free_centres", "move_discs"]
+           "free_centres", "move_discs", "sample_pixels"]

@@ -132,7 +132,9 @@ class PickPlaceMixin:
         x = self._network_input(images, depth)
         out = self.backbone(x) if self.training else self.exported_backbone()(x)
         logits, height = (out[:, :-1], out[:, -1:]) if self.learns_height else (out, None)
-        place_in, place_picks = self._held_moved(images, depth, pick, place) if self.training else (x, pick)
+        place_in, place_picks = x, pick
+        if self.training and cfg.place_held_radius_m:
+            place_in, place_picks = self._held_moved(images, depth, pick, place)
         place_logits, place_h = self._place_logits(place_in, place_picks)
         every = torch.ones(pick.shape[0], dtype=torch.bool, device=pick.device)
         losses, info = [], {}
@@ -159,8 +161,6 @@ class PickPlaceMixin:
         about each pick) turned by a random angle and, with ``place_held_move``, put down at a random
         free spot, in image and depth (:func:`.augment.move_discs`); the picks moved with it."""
         cfg, ws = self.config, self.workspace
-        if not cfg.place_held_radius_m:
-            return self._network_input(images, depth), picks
         rows, cols, _ = pick_pixels(ws, picks[:, [0, 1, 3]])
         angle = torch.rand(picks.shape[0]) * 2 * math.pi
         radius_px = cfg.place_held_radius_m / min(ws.metres_per_px)
