@@ -1,0 +1,52 @@
+"""Where a multi-step pick-and-place policy fails: its place errors per primitive.
+
+Reads the episode logs ``lerobot-eval --env.episode_log=...`` writes for pick-and-place tasks (each
+episode's ``primitives[i]``: ``lifted``, and, once the object is released and at rest,
+``place_error_mm`` and ``place_yaw_error_deg`` against its nearest goal slot, docs/env.md) and prints,
+per log, the whole-task success and, per primitive, how many picks lifted and the median / 90th
+percentile of the place errors. The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
+(what the experiment runner counts; a vector env's extra episodes are left out)::
+
+    python benchmarks/place_errors_by_step.py --seed 1000 --episodes 50 \\
+        --logs results/_shared/eval/pyramid10__C8__r0__random_*/episodes.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--logs", nargs="+", required=True, help="episode logs (JSON lines) of pick-and-place evaluations")
+    ap.add_argument("--seed", type=int, required=True, help="the evaluation's first seed (lerobot-eval --seed)")
+    ap.add_argument("--episodes", type=int, default=50, help="episodes from --seed on (lerobot-eval --eval.n_episodes)")
+    args = ap.parse_args(argv)
+
+    from lerobot_eam.lerobot_cli import seeded_episodes
+
+    for log in map(Path, args.logs):
+        episodes = [e for e in seeded_episodes(log) if args.seed <= e["seed"] < args.seed + args.episodes]
+        if len(episodes) != args.episodes:
+            print(f"error: {log} holds {len(episodes)} episodes of seeds {args.seed}..{args.seed + args.episodes - 1}, "
+                  f"not {args.episodes}: give the evaluation's --seed and --episodes")
+            return 2
+        wins = sum(bool(e["is_success"]) for e in episodes)
+        print(f"{log}: whole task {wins} / {len(episodes)}")
+        for i in range(max(len(e.get("primitives", [])) for e in episodes)):
+            steps = [e["primitives"][i] for e in episodes if len(e.get("primitives", [])) > i]
+            lifted = sum(bool(s.get("lifted")) for s in steps)
+            line = f"  primitive {i}: lifted {lifted} / {len(steps)}"
+            for key, unit in (("place_error_mm", "mm"), ("place_yaw_error_deg", "deg")):
+                vals = np.array([s[key] for s in steps if s.get(key) is not None], dtype=float)
+                if len(vals):
+                    line += f"; {key} median {np.median(vals):.1f} {unit} (p90 {np.percentile(vals, 90):.1f}, n {len(vals)})"
+            print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
