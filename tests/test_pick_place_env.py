@@ -77,6 +77,24 @@ def test_step_counts_and_the_episode_log_report_picks_and_places(stack_run):
     assert "place_error_mm" not in line["primitives"][1]  # the unstarted primitive placed nothing
 
 
+@pytest.mark.slow
+def test_the_logs_grasp_fields_judge_the_targets_first_close_not_a_later_primitives(tmp_path):
+    # The pyramid's expert closes on red, blue, yellow; the grasp fields compare a close with the red
+    # target, so the blue and yellow closes must not overwrite them.
+    log = tmp_path / "episodes.jsonl"
+    env = PickPlaceEnv(task="pyramid", rotation="random", live_camera=False, terminate_on_success=False,
+                       episode_log=str(log))
+    expert = PickPlaceExpert()
+    success, _, _ = run_pick_place_episode(env, expert, seed=1)
+    env.close()
+    (line,) = [json.loads(row) for row in log.read_text().splitlines()]
+    assert success and line["picks_lifted"] == 3
+    red_pick = expert.picks[0]
+    assert np.hypot(*(np.array(line["cmd_xy_at_close"]) - red_pick[:2])) < 1e-4  # the red cube's pick
+    assert np.hypot(*(np.array(line["tcp_xy_at_close"]) - line["target_pose"][:2])) < 0.005
+    assert line["is_aimed"] and line["cmd_yaw_error_deg"] < 1.0
+
+
 def test_the_log_gives_each_release_the_placed_objects_rest_error_to_its_slot(stack_run):
     env, first = stack_run["env"], stack_run["log"][0]["primitives"][0]
     (slot,) = env.slots()

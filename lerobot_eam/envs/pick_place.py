@@ -116,6 +116,7 @@ class PickPlaceEnv(PandaGraspEnv):
             self.model.geom_pos[self._patch] = [x, y, TABLE_TOP_Z_M + PATCH_THICKNESS_M / 2]
             self.model.geom_quat[self._patch] = _quat_yaw(yaw)
         self._target_pose = np.array(poses[0])
+        self._target_close_judged = False
         self._goal_pose = np.array(poses[-1] if patch is not None else poses[1])
         self._distractor_poses = []
         self._task_outcome = PickPlaceOutcome(num_slots=len(self.slots_spec()))
@@ -210,6 +211,18 @@ class PickPlaceEnv(PandaGraspEnv):
         info = self._info()
         success = info["is_success"]
         return obs, float(success), bool(success and self.config.terminate_on_success), truncated, info
+
+    def _judge_close(self, target_pos: np.ndarray, target_yaw: float) -> None:
+        """The grasp env's close metrics (reach, aim, yaw and height errors against the target) at the
+        target's first close only: the first close with the TCP nearer the target than any other task
+        object. Later primitives close on other objects, which those metrics would misjudge."""
+        if self._target_close_judged:
+            return
+        tcp_xy = self.data.site_xpos[self._tcp_site][:2]
+        nearest = int(np.argmin([np.linalg.norm(self.object_pose_now(i)[:2] - tcp_xy) for i in range(len(self._bodies))]))
+        if nearest == 0:
+            self._target_close_judged = True
+            super()._judge_close(target_pos, target_yaw)
 
     def _render_home(self) -> None:
         """The home view of the scene as it is now, the arm hidden (what the next primitive starts from)."""
