@@ -12,6 +12,7 @@ from lerobot_eam.experiments import ConfigError, load_config, parse_config
 from lerobot_eam.experiments.__main__ import main
 from lerobot_eam.experiments.analysis import equivariance_scores, outside_colour
 from lerobot_eam.experiments.archive import restore_records
+from lerobot_eam.experiments.curves import cut_log_at_step, read_loss_curve, trained_s_before
 from lerobot_eam.experiments.errors import error_samples, pooled_errors
 from lerobot_eam.experiments.plan import ExperimentPaths, plan_units
 from lerobot_eam.experiments.report import current_invocations, run_compute_s, runs_compute_s, write_report
@@ -355,9 +356,36 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint_to_the_same_we
     assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
     model = json.loads(record.read_text())["model"]
     assert model["resumed_from_step"] == 2 and not model["reused"]
+    _, before_s = trained_s_before(Path(model["log"]).read_text())
+    assert model["train_s"] >= before_s  # the whole training's time, the segment before the resume included
     assert [step for step, _ in model["loss_curve"]] == [1.0, 2.0, 3.0, 4.0]  # log_freq 1: each step once
     resumed = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
     assert resumed.keys() == whole.keys() and all(torch.equal(resumed[k], whole[k]) for k in whole)
+
+
+def _progress(step: int, total: int, clock: str) -> str:
+    return f"Training:  50%|#####     | {step}/{total} [{clock}<01:00,  1.00s/step]"
+
+
+def _loss_line(step: int) -> str:
+    return f"INFO ot_train.py:641 step:{step} smpl:1K ep:1 epch:0.50 loss:0.500 grdn:1.0\n"
+
+
+def test_a_resumed_trainings_time_counts_each_segment_up_to_its_checkpoint(tmp_path):
+    # train_s of a training that ran across sessions is its whole cost: every segment's time to the
+    # checkpoint it was resumed from, plus the last segment (the steps an interruption lost after a
+    # checkpoint are repeated, and counted once).
+    log = tmp_path / "train.log"
+    log.write_text(_progress(100, 400, "01:40") + _loss_line(100) + _progress(200, 400, "03:20") + _loss_line(200)
+                   + _progress(250, 400, "04:10"))  # killed at step 250
+    assert cut_log_at_step(log, 200, 100) == 200.0
+    assert log.read_text().endswith(_loss_line(200) + "[resumed from step 200 after 200.0 s of training]\n")
+    # The resumed run's progress counts its own steps from 0; killed again after its checkpoint at 300.
+    with log.open("a") as f:
+        f.write(_progress(100, 200, "00:50") + _loss_line(300) + _progress(150, 200, "01:15"))
+    assert cut_log_at_step(log, 300, 100) == 250.0
+    assert trained_s_before(log.read_text()) == (300, 250.0)
+    assert [step for step, _ in read_loss_curve(log, 100)] == [100.0, 200.0, 300.0]
 
 
 @pytest.mark.slow

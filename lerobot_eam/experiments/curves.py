@@ -41,19 +41,69 @@ def read_loss_curve(log: Path, log_freq: int) -> list[list[float]]:
     return [[float((i + 1) * log_freq), float(m.group(1))] for i, m in enumerate(_LOSS_LINE.finditer(text))]
 
 
-def cut_log_at_step(log: Path, step: int, log_freq: int) -> None:
+# tqdm's progress in the log: "| 1500/2081 [28:36<14:48, ..." (steps of this run, elapsed time).
+_PROGRESS = re.compile(r"\|\s*(\d+)/\d+ \[(\d+(?::\d+)+)<")
+# What cut_log_at_step appends; the seconds are the training time before this point, all segments.
+_RESUMED = re.compile(r"\[resumed from step (\d+)(?: after ([0-9.]+) s of training)?\]")
+
+
+def _clock_s(text: str) -> float:
+    """Seconds of a tqdm clock ``mm:ss`` or ``h:mm:ss``."""
+    s = 0.0
+    for part in text.split(":"):
+        s = 60 * s + int(part)
+    return s
+
+
+def segment_seconds(text: str, steps: int) -> float | None:
+    """Seconds one ``lerobot-train`` run's tqdm progress in ``text`` shows at its ``steps``-th step (the
+    latest count not past it), or None when the log shows no progress."""
+    best = None
+    for m in _PROGRESS.finditer(text):
+        if int(m.group(1)) <= steps:
+            best = _clock_s(m.group(2))
+    return best
+
+
+def trained_s_before(text: str) -> tuple[int, float]:
+    """(step, seconds): where the last resume marker of a log's text starts, and the training time
+    before it (0, 0.0 without a marker). A marker written without its seconds counts its segment
+    from the progress before it."""
+    marks = list(_RESUMED.finditer(text))
+    if not marks:
+        return 0, 0.0
+    m = marks[-1]
+    if m.group(2) is not None:
+        return int(m.group(1)), float(m.group(2))
+    step_before, s_before = trained_s_before(text[:m.start()])
+    return int(m.group(1)), s_before + (segment_seconds(text[:m.start()], int(m.group(1)) - step_before) or 0.0)
+
+
+def cut_log_at_step(log: Path, step: int, log_freq: int) -> float:
     """Drop what ``log`` holds after its last loss line at or before ``step`` (the steps a resumed
-    training repeats from its checkpoint), so that the lines keep counting ``log_freq`` steps each."""
+    training repeats from its checkpoint), so that the lines keep counting ``log_freq`` steps each,
+    and mark the cut with the training time up to ``step`` (every earlier segment's tqdm time to its
+    checkpoint; the steps after a checkpoint that the interruption lost are not counted). Returns
+    those seconds, 0 when the log is missing."""
     log = Path(log)
     if not log.exists():
-        return
+        return 0.0
     text = log.read_text(errors="replace")
     ends = [m.end() for m in _LOSS_LINE.finditer(text)][: step // log_freq]
     cut = 0
     if ends:
         newline = text.find("\n", ends[-1])
         cut = len(text) if newline < 0 else newline + 1
-    log.write_text(text[:cut] + f"[resumed from step {step}]\n")
+    kept = text[:cut]
+    from_step, before_s = trained_s_before(kept)
+    seconds = before_s + (segment_seconds(kept[_last_marker_end(kept):], step - from_step) or 0.0)
+    log.write_text(kept + f"[resumed from step {step} after {seconds:.1f} s of training]\n")
+    return seconds
+
+
+def _last_marker_end(text: str) -> int:
+    marks = list(_RESUMED.finditer(text))
+    return marks[-1].end() if marks else 0
 
 
 def curve_summary(curve: list[list[float]]) -> dict | None:

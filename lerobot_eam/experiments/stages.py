@@ -83,16 +83,17 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         else:
             if not plan.cmd:
                 raise RuntimeError(f"{desc}: no training command (an epoch budget needs its dataset generated first)")
-            cmd, resumed_from = list(plan.cmd), plan.resumable_step
+            cmd, resumed_from, before_s = list(plan.cmd), plan.resumable_step, 0.0
             if resumed_from:
                 # An interrupted run with a saved checkpoint: lerobot-train goes on from it (same
                 # data order and optimizer state) instead of repeating the steps already made.
                 logger.info("%s: resuming from the checkpoint at step %d", desc, resumed_from)
-                cut_log_at_step(log, resumed_from, log_freq_of(cmd) or 1)
+                before_s = cut_log_at_step(log, resumed_from, log_freq_of(cmd) or 1)
                 cmd = [cmd[0], "--resume=true", f"--config_path={plan.final_checkpoint / 'train_config.json'}"]
             elif plan.train_dir.exists():
                 shutil.rmtree(plan.train_dir)  # an unfinished run without a checkpoint: lerobot-train refuses the dir
-            train_s = run_logged(cmd, log, desc, append=bool(resumed_from))
+            # train_s: the whole training, the segments before the resume (to their checkpoint) included.
+            train_s = before_s + run_logged(cmd, log, desc, append=bool(resumed_from))
             meta = {"train_s": round(train_s, 1), "cmd": list(plan.cmd), "machine": machine_info(),
                     "threads": os.environ.get("OMP_NUM_THREADS"), "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
                     **({"resumed_from_step": resumed_from} if resumed_from else {})}
