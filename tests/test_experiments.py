@@ -331,7 +331,7 @@ def test_publishing_while_an_invocation_runs_counts_that_invocation_once(tmp_pat
 
 
 @pytest.mark.slow
-def test_an_interrupted_training_resumes_from_its_last_checkpoint_to_the_same_weights(tmp_path):
+def test_an_interrupted_training_resumes_from_its_last_checkpoint_to_the_same_weights(tmp_path, monkeypatch):
     # A session that ends mid-training leaves `last` pointing at an intermediate checkpoint: the
     # next `run` must go on from it (not take it for the final one, nor start again) and end with
     # the weights, and the loss curve, of a training that was never stopped.
@@ -353,11 +353,16 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint_to_the_same_we
     (ckpts / "last").symlink_to("000002")
     train_dir.with_name(train_dir.name + ".json").unlink()  # the sidecar is written only at the end
     record.unlink()
+    import lerobot_eam.experiments.stages as stages
+
+    cut = stages.cut_log_at_step
+    # The tiny segment before the resume takes under a second; say it took 1000 s.
+    monkeypatch.setattr(stages, "cut_log_at_step", lambda *a: cut(*a) + 1000.0)
     assert main(["run", str(cfg_path), "--out", str(out), "--no-progress"]) == 0
     model = json.loads(record.read_text())["model"]
     assert model["resumed_from_step"] == 2 and not model["reused"]
-    _, before_s = trained_s_before(Path(model["log"]).read_text())
-    assert model["train_s"] >= before_s  # the whole training's time, the segment before the resume included
+    assert 1000.0 <= model["train_s"] < 1300.0  # the whole training's time, the segment before the resume included
+    assert "[resumed from step 2 after" in Path(model["log"]).read_text()
     assert [step for step, _ in model["loss_curve"]] == [1.0, 2.0, 3.0, 4.0]  # log_freq 1: each step once
     resumed = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
     assert resumed.keys() == whole.keys() and all(torch.equal(resumed[k], whole[k]) for k in whole)

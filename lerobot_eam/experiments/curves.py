@@ -65,18 +65,25 @@ def segment_seconds(text: str, steps: int) -> float | None:
     return best
 
 
-def trained_s_before(text: str) -> tuple[int, float]:
-    """(step, seconds): where the last resume marker of a log's text starts, and the training time
-    before it (0, 0.0 without a marker). A marker written without its seconds counts its segment
-    from the progress before it."""
+def _last_resume(text: str) -> tuple[int, float, int]:
+    """(step, seconds, end) of the last resume marker in a log's text: the step it resumed from, the
+    training time before it, where the marker ends; (0, 0.0, 0) without one. A marker written without
+    its seconds (older logs) counts its segment from the progress before it."""
     marks = list(_RESUMED.finditer(text))
     if not marks:
-        return 0, 0.0
+        return 0, 0.0, 0
     m = marks[-1]
     if m.group(2) is not None:
-        return int(m.group(1)), float(m.group(2))
-    step_before, s_before = trained_s_before(text[:m.start()])
-    return int(m.group(1)), s_before + (segment_seconds(text[:m.start()], int(m.group(1)) - step_before) or 0.0)
+        return int(m.group(1)), float(m.group(2)), m.end()
+    step_before, s_before, start = _last_resume(text[:m.start()])
+    segment = segment_seconds(text[start:m.start()], int(m.group(1)) - step_before) or 0.0
+    return int(m.group(1)), s_before + segment, m.end()
+
+
+def trained_s_before(text: str) -> tuple[int, float]:
+    """(step, seconds): the step a log's last resume started from and the training time before it."""
+    step, seconds, _ = _last_resume(text)
+    return step, seconds
 
 
 def cut_log_at_step(log: Path, step: int, log_freq: int) -> float:
@@ -95,15 +102,10 @@ def cut_log_at_step(log: Path, step: int, log_freq: int) -> float:
         newline = text.find("\n", ends[-1])
         cut = len(text) if newline < 0 else newline + 1
     kept = text[:cut]
-    from_step, before_s = trained_s_before(kept)
-    seconds = before_s + (segment_seconds(kept[_last_marker_end(kept):], step - from_step) or 0.0)
+    from_step, before_s, start = _last_resume(kept)
+    seconds = before_s + (segment_seconds(kept[start:], step - from_step) or 0.0)
     log.write_text(kept + f"[resumed from step {step} after {seconds:.1f} s of training]\n")
     return seconds
-
-
-def _last_marker_end(text: str) -> int:
-    marks = list(_RESUMED.finditer(text))
-    return marks[-1].end() if marks else 0
 
 
 def curve_summary(curve: list[list[float]]) -> dict | None:
