@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
             xy, yaw = np.array(pairs).T
             print(f"{root}: primitive {k}: {len(xy)} episodes; place xy error mm median {np.median(xy):.1f} (max {xy.max():.1f}); "
                   f"yaw error deg median {np.median(yaw):.1f} (max {yaw.max():.1f}); "
-                  f"within 15 mm and 10 deg: {int(np.sum((xy <= 15) & (yaw <= 10)))}/{len(xy)}")
+                  f"within 15 mm and 10 deg: {int(np.sum((xy <= 15) & (yaw <= 10)))}/{len(xy)}"
+                  + (f"; beyond 15 mm: {int(np.sum(xy > 15))}, {xy[xy > 15].min():.1f}-{xy.max():.1f} mm" if (xy > 15).any() else ""))
     return 0
 
 

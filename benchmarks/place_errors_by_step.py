@@ -5,7 +5,9 @@ episode's ``primitives[i]``: ``lifted``, and, once the object is released and at
 ``place_error_mm`` and ``place_yaw_error_deg`` against its nearest goal slot, docs/env.md) and prints,
 per log, the whole-task success and, per primitive, how many picks lifted and the median / 90th
 percentile of the place errors. The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
-(what the experiment runner counts; a vector env's extra episodes are left out)::
+(what the experiment runner counts; a vector env's extra episodes are left out). ``--misses`` also
+lists every failed episode: its seed, the pick yaw error at the red target's first close
+(``yaw_error_deg``, TCP against the object) and each primitive's place errors::
 
     python benchmarks/place_errors_by_step.py --seed 1000 --episodes 50 \\
         --logs results/_shared/eval/pyramid10__C8__r0__random_*/episodes.jsonl
@@ -24,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--logs", nargs="+", required=True, help="episode logs (JSON lines) of pick-and-place evaluations")
     ap.add_argument("--seed", type=int, required=True, help="the evaluation's first seed (lerobot-eval --seed)")
     ap.add_argument("--episodes", type=int, default=50, help="episodes from --seed on (lerobot-eval --eval.n_episodes)")
+    ap.add_argument("--misses", action="store_true", help="also list each failed episode's pick yaw and place errors")
     args = ap.parse_args(argv)
 
     from lerobot_eam.lerobot_cli import seeded_episodes
@@ -45,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
                 if len(vals):
                     line += f"; {key} median {np.median(vals):.1f} {unit} (p90 {np.percentile(vals, 90):.1f}, n {len(vals)})"
             print(line)
+        for e in (e for e in episodes if args.misses and not e["is_success"]):
+            places = ", ".join(f"{s.get('place_error_mm')} mm / {s.get('place_yaw_error_deg')} deg"
+                               for s in e.get("primitives", []) if s.get("place_error_mm") is not None)
+            print(f"  miss seed {e['seed']}: pick yaw error {e.get('yaw_error_deg')} deg; places {places or 'none'}")
     return 0
 
 
