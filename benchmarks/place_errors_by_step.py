@@ -7,7 +7,9 @@ per log, the whole-task success and, per primitive, how many picks lifted and th
 percentile of the place errors. The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
 (what the experiment runner counts; a vector env's extra episodes are left out). ``--misses`` also
 lists every failed episode: its seed, the pick yaw error at the red target's first close
-(``yaw_error_deg``, TCP against the object) and each primitive's place errors::
+(``yaw_error_deg``, TCP against the object) and each primitive's place errors, with how the object
+sat in the fingers (``held_yaw_at_lift_deg`` / ``held_yaw_at_release_deg``, its yaw minus the TCP's)
+where the log has them::
 
     python benchmarks/place_errors_by_step.py --seed 1000 --episodes 50 \\
         --logs results/_shared/eval/pyramid10__C8__r0__random_*/episodes.jsonl
@@ -50,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
             print(line)
         for e in (e for e in episodes if args.misses and not e["is_success"]):
             places = ", ".join(f"{s.get('place_error_mm')} mm / {s.get('place_yaw_error_deg')} deg"
+                               + (f" (held {s['held_yaw_at_lift_deg']} deg at the lift, {s['held_yaw_at_release_deg']} at the release)"
+                                  if "held_yaw_at_release_deg" in s else "")
                                for s in e.get("primitives", []) if s.get("place_error_mm") is not None)
             print(f"  miss seed {e['seed']}: pick yaw error {e.get('yaw_error_deg')} deg; places {places or 'none'}")
     return 0

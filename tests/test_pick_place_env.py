@@ -104,6 +104,8 @@ def test_the_log_gives_each_release_the_placed_objects_rest_error_to_its_slot(st
     assert first["place_error_mm"] == pytest.approx(error_mm, abs=0.01)
     assert first["place_yaw_error_deg"] == pytest.approx(yaw_deg, abs=0.01)
     assert first["place_error_mm"] <= 1000 * PLACE_TOLERANCE_M and first["place_yaw_error_deg"] <= PLACE_YAW_TOLERANCE_DEG
+    # The expert closes along the cube's faces, and the cube stays so in the fingers to the release.
+    assert abs(first["held_yaw_at_lift_deg"]) < 3.0 and abs(first["held_yaw_at_release_deg"]) < 3.0
 
 
 def test_the_home_view_is_re_rendered_after_the_release_without_the_arm(stack_run):
@@ -158,7 +160,7 @@ def test_only_a_release_of_a_lifted_object_gets_a_place_error():
     slots, out = [Slot(np.array([0.5, 0.0, 0.06]), 0.0, np.pi / 2)], PickPlaceOutcome(num_slots=1)
 
     def step(cube, tcp_z_m, closed, gripper_open):
-        return out.update([cube], slots, [0], np.array([cube.xyz[0], 0.0, tcp_z_m]), closed, gripper_open, 0.05, 10)
+        return out.update([cube], slots, [0], np.array([cube.xyz[0], 0.0, tcp_z_m]), 0.0, closed, gripper_open, 0.05, 10)
 
     on_table = _cube(0.3, 0.02)
     step(on_table, 0.02, True, False)  # a close that lifts nothing, then a release
@@ -169,3 +171,22 @@ def test_only_a_release_of_a_lifted_object_gets_a_place_error():
     assert step(placed, 0.06, False, True)
     assert out.primitives[1]["lifted"] and out.primitives[1]["places_ok"] == 1
     assert out.primitives[1]["place_error_mm"] == pytest.approx(4.0) and out.primitives[1]["place_yaw_error_deg"] == pytest.approx(3.0)
+
+
+def test_the_log_says_how_each_lifted_object_sat_in_the_fingers_at_the_lift_and_at_the_release():
+    from lerobot_eam.envs.task_outcome import PickPlaceOutcome, Slot
+
+    slots, out = [Slot(np.array([0.5, 0.0, 0.06]), 0.0, np.pi / 2)], PickPlaceOutcome(num_slots=1)
+    tcp_yaw = np.radians(20.0)
+
+    def step(cube, tcp_z_m, closed, gripper_open):
+        return out.update([cube], slots, [0], np.array([cube.xyz[0], 0.0, tcp_z_m]), tcp_yaw, closed, gripper_open, 0.05, 10)
+
+    step(_cube(0.3, 0.02, np.radians(32.0)), 0.02, True, False)  # closed 12 deg off the cube's faces
+    assert "held_yaw_at_lift_deg" not in out.primitives[0]  # not lifted yet
+    step(_cube(0.3, 0.10, np.radians(32.0)), 0.10, True, False)
+    assert out.primitives[0]["held_yaw_at_lift_deg"] == pytest.approx(12.0)
+    # Released 80 deg on: -68 deg is the same seat modulo the cube's quarter turn as +22.
+    tcp_yaw = np.radians(100.0)
+    assert step(_cube(0.5, 0.06, np.radians(32.0)), 0.06, False, True)
+    assert out.primitives[0]["held_yaw_at_release_deg"] == pytest.approx(22.0)

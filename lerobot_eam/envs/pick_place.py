@@ -200,10 +200,10 @@ class PickPlaceEnv(PandaGraspEnv):
     def step(self, action):
         obs, _, _, truncated, _ = super().step(action)
         closed = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[4], 0.0, 1.0)) >= 0.5
-        states = self._object_states()
+        states, tcp = self._object_states(), self.tcp_state()
         released = self._task_outcome.update(states, self.slots(), self.slot_fillers(),
-                                             self.data.site_xpos[self._tcp_site].copy(), closed,
-                                             float(self.tcp_state()[4]) <= GRIPPER_OPEN_STATE,
+                                             self.data.site_xpos[self._tcp_site].copy(), float(tcp[3]), closed,
+                                             float(tcp[4]) <= GRIPPER_OPEN_STATE,
                                              self.config.success_lift_m, self._stable_needed)
         if released and self.config.home_camera:
             self._render_home()

@@ -74,6 +74,13 @@ def place_error(obj: ObjectState, slots: list[Slot]) -> tuple[float, float]:
     return 1000.0 * dist_m[j], yaw_error_deg(obj.yaw, slots[j].yaw, slots[j].period_rad)
 
 
+def held_yaw_deg(obj: ObjectState, tcp_yaw_rad: float, period_rad: float) -> float:
+    """How ``obj`` sits in the fingers: its yaw minus the TCP's, degrees, modulo ``period_rad`` into
+    [-period / 2, period / 2), rounded to 0.01."""
+    d = (obj.yaw - tcp_yaw_rad + period_rad / 2) % period_rad - period_rad / 2
+    return round(math.degrees(d), 2)
+
+
 def slots_filled(objects: list[ObjectState], slots: list[Slot], fillers: list[int]) -> int:
     """The most slots filled at once by distinct objects of ``fillers`` (indices into ``objects``),
     any object in any slot."""
@@ -102,7 +109,11 @@ class PickPlaceOutcome:
             most slots filled between its release and the next close) and, once a lifted object is
             released, ``place_error_mm`` / ``place_yaw_error_deg``: :func:`place_error` of that
             object (the filler nearest the TCP at the release) at the last step before the next
-            close or the episode's end, where it came to rest.
+            close or the episode's end, where it came to rest; ``held_yaw_at_lift_deg`` /
+            ``held_yaw_at_release_deg``: how that object sat in the fingers, its yaw minus the TCP's
+            (degrees, signed, modulo the first slot's period into [-period / 2, period / 2)) at the
+            step the pick counted as lifted and at the release. The fingers do not square an object
+            up, so a pick's yaw error stays in the hand and adds to the place's.
     """
 
     num_slots: int
@@ -122,24 +133,25 @@ class PickPlaceOutcome:
     _released_object: int | None = None
 
     def update(self, objects: list[ObjectState], slots: list[Slot], fillers: list[int], tcp_xyz: np.ndarray,
-               closed: bool, gripper_open: bool, lift_m: float, stable_steps_needed: int) -> bool:
+               tcp_yaw_rad: float, closed: bool, gripper_open: bool, lift_m: float, stable_steps_needed: int) -> bool:
         """One step's judgement of ``objects`` against the task's ``slots`` (filled by the objects
-        ``fillers`` index): ``closed`` is the commanded gripper, ``gripper_open`` whether the fingers
-        are measured open. Returns whether a release completed at this step (the env then re-renders
-        the home view for the next primitive)."""
+        ``fillers`` index): ``tcp_xyz`` / ``tcp_yaw_rad`` the TCP's pose now, ``closed`` the commanded
+        gripper, ``gripper_open`` whether the fingers are measured open. Returns whether a release
+        completed at this step (the env then re-renders the home view for the next primitive)."""
         filled = slots_filled(objects, slots, fillers)
         if closed and not self._closed:  # a close: a new pick
             self._z_at_close = [float(o.xyz[2]) for o in objects]
             self._lifted_now, self._armed, self._judging = False, True, None
         self._closed = closed
         if closed and not self._lifted_now:
-            self._lifted_now = any(
-                o.xyz[2] - z0 >= lift_m and np.linalg.norm(o.xyz - tcp_xyz) < LIFTED_NEAR_TCP_M
-                for o, z0 in zip(objects, self._z_at_close, strict=True)
-            )
+            lifted = [i for i, (o, z0) in enumerate(zip(objects, self._z_at_close, strict=True))
+                      if o.xyz[2] - z0 >= lift_m and np.linalg.norm(o.xyz - tcp_xyz) < LIFTED_NEAR_TCP_M]
+            self._lifted_now = bool(lifted)
             if self._lifted_now:
                 self.picks_lifted += 1
-                self.primitives[self.primitive]["lifted"] = True
+                rec = self.primitives[self.primitive]
+                rec["lifted"] = True
+                rec["held_yaw_at_lift_deg"] = held_yaw_deg(objects[lifted[0]], tcp_yaw_rad, slots[0].period_rad)
         self.places_ok = filled
         self.max_places_ok = max(self.max_places_ok, filled)
         if self._judging is not None:
@@ -159,6 +171,9 @@ class PickPlaceOutcome:
             carried = self.primitives[self._judging]["lifted"]
             self._released_object = (min(fillers, key=lambda i: float(np.linalg.norm(objects[i].xyz - tcp_xyz)))
                                      if carried else None)
+            if carried:
+                self.primitives[self._judging]["held_yaw_at_release_deg"] = held_yaw_deg(
+                    objects[self._released_object], tcp_yaw_rad, slots[0].period_rad)
             self._record_place_error(self.primitives[self._judging], objects, slots)
         return released
 
