@@ -381,3 +381,35 @@ def test_shipped_configs_train_pick_and_place_and_the_grasp_configs_do_not(name)
         policy = json.loads((configs / path).read_text())["policy"]
         assert policy.get("pick_place", False) is pick_place
         assert make_config(**{k: v for k, v in policy.items() if k not in ("type", "device")}).pick_place is pick_place
+
+
+def test_saving_a_pick_and_place_training_whose_yaws_have_not_fitted_warns_with_the_fix(tmp_path, caplog):
+    # A training's last batches decode yaws far from their labels: the angle maps have not fitted
+    # the demonstrations (from some seeds the place yaw stays on such a plateau), and its places
+    # would miss the env's 10-deg tolerance. Each map is judged on the yaw errors lerobot-train logs;
+    # the warning names the fix and loses nothing.
+    policy = pick_place_policy(size=16, depth=1, base_width=2, place_fields="direct", decode_smoothing_px=0.0)
+    images = torch.rand(2, 3, 16, 16)
+    picks = torch.tensor([[0.41, 0.07, 0.02, 0.3], [0.58, -0.12, 0.02, -1.1]])
+    with torch.no_grad():  # place labels the place map already decodes: fitted
+        places = policy.eval().decode_place({IMG: images}, picks)
+    batches = [{IMG: images, GRASP_TARGET_KEY: picks, PLACE_TARGET_KEY: places}]
+    turned = places.clone()
+    turned[:, 3] += math.radians(30.0)  # every place label 30 deg from what the place map decodes
+    batches.append({**batches[0], PLACE_TARGET_KEY: turned})
+    policy.train()
+    for n, batch in enumerate(batches):
+        with torch.no_grad():
+            _, info = policy.forward(batch)
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="lerobot_eam"):
+            policy.save_pretrained(tmp_path / str(n))
+        means = policy.warn_if_yaw_unfitted()
+        warned = {m for m in ("pick", "place") if any(f"{m} yaw error" in r.getMessage() for r in caplog.records)}
+        assert warned == {m for m, v in means.items() if v > 5.0}
+        assert all("another --seed" in r.getMessage() for r in caplog.records if "yaw error" in r.getMessage())
+        if n == 0:
+            assert means == {"pick": pytest.approx(info["pick_yaw_error_deg"]), "place": pytest.approx(info["place_yaw_error_deg"])}
+            assert "place" not in warned  # fitted
+    assert "place" in warned  # the mean over both batches is ~15 deg
+    assert EAMPolicy.from_pretrained(tmp_path / "1") is not None

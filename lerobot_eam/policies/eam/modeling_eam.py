@@ -109,6 +109,7 @@ class EAMPolicy(PickPlaceMixin, PreTrainedPolicy):
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
         self.warn_if_no_peak()
+        self.warn_if_yaw_unfitted()
 
     def warn_if_no_peak(self) -> float | None:
         """Log a warning when the latest training batches decode far from their labels.

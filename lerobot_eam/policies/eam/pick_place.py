@@ -10,7 +10,9 @@ opens); maps as in :mod:`.place`.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +68,15 @@ def read_target_table(root: str | Path) -> dict:
     return out
 
 
+logger = logging.getLogger(__name__)
+
+# A pick-and-place training whose pick or place yaw error, averaged over its last UNFITTED_WINDOW_BATCHES
+# training batches, is above this has not fitted its angle maps: fitted trainings end at 1-2 deg, and
+# the env's place tolerance is 10 deg.
+UNFITTED_YAW_DEG = 5.0
+UNFITTED_WINDOW_BATCHES = 50
+
+
 class PickPlaceMixin:
     """The pick-and-place part of ``EAMPolicy`` (module docstring); needs the policy's backbone helpers."""
 
@@ -73,6 +84,8 @@ class PickPlaceMixin:
         cfg = self.config
         self._target_table: dict[str, Tensor] | None = None  # a plain dict: never in state_dict()
         self.place_net = None
+        # Yaw errors of the latest training batches, per map: reported where LeRobot saves a checkpoint.
+        self._recent_yaw_errors_deg = {name: deque(maxlen=UNFITTED_WINDOW_BATCHES) for name in ("pick", "place")}
         if not cfg.pick_place:
             return
         if dataset_meta is not None:  # LeRobot's training start (validate_dataset has checked the task)
@@ -153,8 +166,28 @@ class PickPlaceMixin:
                 info[f"{name}_yaw_error_deg"] = float(self._yaw_error(got[:, 2], label[:, 3]).mean().rad2deg())
         if self.training:
             self._recent_decode_errors_mm.append(info["pick_decode_error_mm"])
+            for name, recent in self._recent_yaw_errors_deg.items():
+                recent.append(info[f"{name}_yaw_error_deg"])
         info["decode_error_mm"] = info["pick_decode_error_mm"]
         return losses[0] + losses[1], info
+
+    def warn_if_yaw_unfitted(self) -> dict[str, float]:
+        """Log a warning when the latest training batches' pick or place yaw is far from its labels.
+
+        Returns each map's mean yaw error (deg) over the last ``UNFITTED_WINDOW_BATCHES`` training
+        batches ({} before any). Above ``UNFITTED_YAW_DEG`` the angle maps have not fitted the
+        demonstrations, and places miss the env's 10-deg tolerance: from some initialisations the
+        place yaw stays on such a plateau far beyond the usual step count, while another ``--seed``
+        on the same demonstrations fits it (RESULTS "Pick and place").
+        """
+        means = {name: sum(r) / len(r) for name, r in self._recent_yaw_errors_deg.items() if r}
+        for name, mean_deg in means.items():
+            if mean_deg > UNFITTED_YAW_DEG:
+                logger.warning(
+                    "EAM %s yaw error on the last %d training batches is %.1f deg (> %.0f deg): the %s map's "
+                    "angles have not fitted the demonstrations. Train again with another --seed, or longer (--steps)",
+                    name, len(self._recent_yaw_errors_deg[name]), mean_deg, UNFITTED_YAW_DEG, name)
+        return means
 
     def _held_moved(self, images: Tensor, depth: Tensor | None, picks: Tensor, places: Tensor) -> tuple[Tensor, Tensor]:
         """The place network's training input and picks: the held object's disc (``place_held_radius_m``
