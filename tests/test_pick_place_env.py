@@ -179,13 +179,16 @@ def test_the_log_says_how_each_lifted_object_sat_in_the_fingers_at_the_lift_and_
     slots, out = [Slot(np.array([0.5, 0.0, 0.06]), 0.0, np.pi / 2)], PickPlaceOutcome(num_slots=1)
     tcp_yaw = np.radians(20.0)
 
-    def step(cube, tcp_z_m, closed, gripper_open):
-        return out.update([cube], slots, [0], np.array([cube.xyz[0], 0.0, tcp_z_m]), tcp_yaw, closed, gripper_open, 0.05, 10)
+    def step(cube, tcp_z_m, closed, gripper_open, tcp_dx_m=0.0):
+        tcp = np.array([cube.xyz[0] + tcp_dx_m, 0.0, tcp_z_m])
+        return out.update([cube], slots, [0], tcp, tcp_yaw, closed, gripper_open, 0.05, 10)
 
     step(_cube(0.3, 0.02, np.radians(32.0)), 0.02, True, False)  # closed 12 deg off the cube's faces
     assert "held_yaw_at_lift_deg" not in out.primitives[0]  # not lifted yet
-    step(_cube(0.3, 0.10, np.radians(32.0)), 0.10, True, False)
+    step(_cube(0.3, 0.10, np.radians(32.0)), 0.10, True, False, tcp_dx_m=-0.005)  # the TCP 5 mm behind the centre
     assert out.primitives[0]["held_yaw_at_lift_deg"] == pytest.approx(12.0)
+    # 5 mm along the base x is (5 cos 20, -5 sin 20) mm in the frame of a TCP turned 20 deg.
+    np.testing.assert_allclose(out.primitives[0]["held_offset_at_lift_mm"], [4.70, -1.71], atol=0.01)
     # Released 80 deg on: -68 deg is the same seat modulo the cube's quarter turn as +22.
     tcp_yaw = np.radians(100.0)
     assert step(_cube(0.5, 0.06, np.radians(32.0)), 0.06, False, True)

@@ -81,6 +81,14 @@ def held_yaw_deg(obj: ObjectState, tcp_yaw_rad: float, period_rad: float) -> flo
     return round(math.degrees(d), 2)
 
 
+def held_offset_mm(obj: ObjectState, tcp_xyz: np.ndarray, tcp_yaw_rad: float) -> list[float]:
+    """Where ``obj``'s centre sits from the TCP, horizontally, in the TCP's frame: [along its x, along
+    its y] (mm, rounded to 0.01; the fingers close along y, so x is the offset they leave)."""
+    dx, dy = float(obj.xyz[0] - tcp_xyz[0]), float(obj.xyz[1] - tcp_xyz[1])
+    c, s = math.cos(tcp_yaw_rad), math.sin(tcp_yaw_rad)
+    return [round(1000 * (c * dx + s * dy), 2), round(1000 * (-s * dx + c * dy), 2)]
+
+
 def slots_filled(objects: list[ObjectState], slots: list[Slot], fillers: list[int]) -> int:
     """The most slots filled at once by distinct objects of ``fillers`` (indices into ``objects``),
     any object in any slot."""
@@ -112,7 +120,8 @@ class PickPlaceOutcome:
             close or the episode's end, where it came to rest; ``held_yaw_at_lift_deg`` /
             ``held_yaw_at_release_deg``: how that object sat in the fingers, its yaw minus the TCP's
             (degrees, signed, modulo the first slot's period into [-period / 2, period / 2)) at the
-            step the pick counted as lifted and at the release. The fingers do not square an object
+            step the pick counted as lifted and at the release; ``held_offset_at_lift_mm``, its
+            centre from the TCP in the TCP's frame at the lift (:func:`held_offset_mm`). The fingers do not square an object
             up, so a pick's yaw error stays in the hand and adds to the place's.
     """
 
@@ -152,6 +161,7 @@ class PickPlaceOutcome:
                 rec = self.primitives[self.primitive]
                 rec["lifted"] = True
                 rec["held_yaw_at_lift_deg"] = held_yaw_deg(objects[lifted[0]], tcp_yaw_rad, slots[0].period_rad)
+                rec["held_offset_at_lift_mm"] = held_offset_mm(objects[lifted[0]], tcp_xyz, tcp_yaw_rad)
         self.places_ok = filled
         self.max_places_ok = max(self.max_places_ok, filled)
         if self._judging is not None:
