@@ -5,8 +5,8 @@ episode's ``primitives[i]``: ``lifted``, and, once the object is released and at
 ``place_error_mm`` and ``place_yaw_error_deg`` against its nearest goal slot, docs/env.md) and prints,
 per log, the whole-task success and, per primitive, how many picks lifted and the median / 90th
 percentile of the place errors and, where the log has them, of how far the object sat turned
-(``|held_yaw_at_lift_deg|``) and off-centre across the fingers (``|held_offset_at_lift_mm[0]|``)
-when lifted. The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
+when lifted (``|held_yaw_at_lift_deg|``) and off-centre across the fingers at the release
+(``|held_offset_at_release_mm[0]|``). The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
 (what the experiment runner counts; a vector env's extra episodes are left out). ``--misses`` also
 lists every failed episode: its seed, the pick yaw error at the red target's first close
 (``yaw_error_deg``, TCP against the object) and each primitive's place errors, with how the object
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
             lifted = sum(bool(s.get("lifted")) for s in steps)
             line = f"  primitive {i}: lifted {lifted} / {len(steps)}"
             for key, unit, pick in (("place_error_mm", "mm", None), ("place_yaw_error_deg", "deg", None),
-                                    ("held_yaw_at_lift_deg", "deg", abs), ("held_offset_at_lift_mm", "mm", lambda v: abs(v[0]))):
+                                    ("held_yaw_at_lift_deg", "deg", abs), ("held_offset_at_release_mm", "mm", lambda v: abs(v[0]))):
                 vals = np.array([(pick or float)(s[key]) for s in steps if s.get(key) is not None], dtype=float)
                 if len(vals):
                     name = key if pick is None else f"|{key}{'[0]' if key.endswith('_mm') else ''}|"
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         for e in (e for e in episodes if args.misses and not e["is_success"]):
             places = ", ".join(f"{s.get('place_error_mm')} mm / {s.get('place_yaw_error_deg')} deg"
                                + (f" (held {s['held_yaw_at_lift_deg']} deg at the lift, {s['held_yaw_at_release_deg']} at the release"
-                                  + (f", {s['held_offset_at_lift_mm'][0]} mm across the fingers" if "held_offset_at_lift_mm" in s else "")
+                                  + (f", {s['held_offset_at_release_mm'][0]} mm across the fingers" if "held_offset_at_release_mm" in s else "")
                                   + ")" if "held_yaw_at_release_deg" in s else "")
                                for s in e.get("primitives", []) if s.get("place_error_mm") is not None)
             print(f"  miss seed {e['seed']}: pick yaw error {e.get('yaw_error_deg')} deg; places {places or 'none'}")

@@ -185,11 +185,11 @@ def test_the_log_says_how_each_lifted_object_sat_in_the_fingers_at_the_lift_and_
 
     step(_cube(0.3, 0.02, np.radians(32.0)), 0.02, True, False)  # closed 12 deg off the cube's faces
     assert "held_yaw_at_lift_deg" not in out.primitives[0]  # not lifted yet
-    step(_cube(0.3, 0.10, np.radians(32.0)), 0.10, True, False, tcp_dx_m=-0.005)  # the TCP 5 mm behind the centre
+    step(_cube(0.3, 0.10, np.radians(32.0)), 0.10, True, False)
     assert out.primitives[0]["held_yaw_at_lift_deg"] == pytest.approx(12.0)
-    # 5 mm along the base x is (5 cos 20, -5 sin 20) mm in the frame of a TCP turned 20 deg.
-    np.testing.assert_allclose(out.primitives[0]["held_offset_at_lift_mm"], [4.70, -1.71], atol=0.01)
     # Released 80 deg on: -68 deg is the same seat modulo the cube's quarter turn as +22.
     tcp_yaw = np.radians(100.0)
-    assert step(_cube(0.5, 0.06, np.radians(32.0)), 0.06, False, True)
+    assert step(_cube(0.5, 0.06, np.radians(32.0)), 0.06, False, True, tcp_dx_m=-0.005)  # the TCP 5 mm behind the centre
     assert out.primitives[0]["held_yaw_at_release_deg"] == pytest.approx(22.0)
+    # 5 mm along the base x is (5 cos 100, -5 sin 100) mm in the frame of a TCP turned 100 deg.
+    np.testing.assert_allclose(out.primitives[0]["held_offset_at_release_mm"], [-0.87, -4.92], atol=0.01)

@@ -120,8 +120,9 @@ class PickPlaceOutcome:
             close or the episode's end, where it came to rest; ``held_yaw_at_lift_deg`` /
             ``held_yaw_at_release_deg``: how that object sat in the fingers, its yaw minus the TCP's
             (degrees, signed, modulo the first slot's period into [-period / 2, period / 2)) at the
-            step the pick counted as lifted and at the release; ``held_offset_at_lift_mm``, its
-            centre from the TCP in the TCP's frame at the lift (:func:`held_offset_mm`). The fingers do not square an object
+            step the pick counted as lifted and at the release; ``held_offset_at_release_mm``, its
+            centre from the TCP in the TCP's frame at the release (:func:`held_offset_mm`; during
+            the lift and transport a held cube swings several mm along the TCP's x). The fingers do not square an object
             up, so a pick's yaw error stays in the hand and adds to the place's.
     """
 
@@ -161,7 +162,6 @@ class PickPlaceOutcome:
                 rec = self.primitives[self.primitive]
                 rec["lifted"] = True
                 rec["held_yaw_at_lift_deg"] = held_yaw_deg(objects[lifted[0]], tcp_yaw_rad, slots[0].period_rad)
-                rec["held_offset_at_lift_mm"] = held_offset_mm(objects[lifted[0]], tcp_xyz, tcp_yaw_rad)
         self.places_ok = filled
         self.max_places_ok = max(self.max_places_ok, filled)
         if self._judging is not None:
@@ -182,8 +182,9 @@ class PickPlaceOutcome:
             self._released_object = (min(fillers, key=lambda i: float(np.linalg.norm(objects[i].xyz - tcp_xyz)))
                                      if carried else None)
             if carried:
-                self.primitives[self._judging]["held_yaw_at_release_deg"] = held_yaw_deg(
-                    objects[self._released_object], tcp_yaw_rad, slots[0].period_rad)
+                rec = self.primitives[self._judging]
+                rec["held_yaw_at_release_deg"] = held_yaw_deg(objects[self._released_object], tcp_yaw_rad, slots[0].period_rad)
+                rec["held_offset_at_release_mm"] = held_offset_mm(objects[self._released_object], tcp_xyz, tcp_yaw_rad)
             self._record_place_error(self.primitives[self._judging], objects, slots)
         return released
 
