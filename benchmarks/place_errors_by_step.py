@@ -6,7 +6,8 @@ episode's ``primitives[i]``: ``lifted``, and, once the object is released and at
 per log, the whole-task success and, per primitive, how many picks lifted and the median / 90th
 percentile of the place errors and, where the log has them, of how far the object sat turned
 when lifted (``|held_yaw_at_lift_deg|``) and off-centre across the fingers at the release
-(``|held_offset_at_release_mm[0]|``). The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
+(``|held_offset_at_release_mm[0]|``), and the correlation of the place error with the length of that
+offset: near 1, the object landed off its slot because it sat off the TCP, not because the TCP missed. The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
 (what the experiment runner counts; a vector env's extra episodes are left out). ``--misses`` also
 lists every failed episode: its seed, the pick yaw error at the red target's first close
 (``yaw_error_deg``, TCP against the object) and each primitive's place errors, with how the object
@@ -53,6 +54,10 @@ def main(argv: list[str] | None = None) -> int:
                 if len(vals):
                     name = key if pick is None else f"|{key}{'[0]' if key.endswith('_mm') else ''}|"
                     line += f"; {name} median {np.median(vals):.1f} {unit} (p90 {np.percentile(vals, 90):.1f}, n {len(vals)})"
+            pairs = np.array([(np.hypot(*s["held_offset_at_release_mm"]), s["place_error_mm"]) for s in steps
+                              if s.get("held_offset_at_release_mm") is not None and s.get("place_error_mm") is not None])
+            if len(pairs) > 2 and pairs.std(axis=0).min() > 0:
+                line += f"; correlation of the place error with the held offset's length {np.corrcoef(pairs.T)[0, 1]:.2f}"
             print(line)
         for e in (e for e in episodes if args.misses and not e["is_success"]):
             places = ", ".join(f"{s.get('place_error_mm')} mm / {s.get('place_yaw_error_deg')} deg"
