@@ -121,9 +121,10 @@ class PickPlaceOutcome:
             ``held_yaw_at_release_deg``: how that object sat in the fingers, its yaw minus the TCP's
             (degrees, signed, modulo the first slot's period into [-period / 2, period / 2)) at the
             step the pick counted as lifted and at the release; ``held_offset_at_release_mm``, its
-            centre from the TCP in the TCP's frame at the release (:func:`held_offset_mm`; during
-            the lift and transport a held cube swings several mm along the TCP's x). The fingers do not square an object
-            up, so a pick's yaw error stays in the hand and adds to the place's.
+            centre from the TCP in the TCP's frame at the release (:func:`held_offset_mm`; a held
+            cube moves along the TCP's x during the lift and transport, so only the release is
+            recorded). The fingers do not square an object up, so a pick's yaw error stays in the
+            hand and adds to the place's.
     """
 
     num_slots: int
