@@ -7,8 +7,9 @@ per log, the whole-task success and, per primitive, how many picks lifted and th
 percentile of the place errors and, where the log has them, of how far the object sat turned
 when lifted (``|held_yaw_at_lift_deg|``) and off-centre across the fingers at the release
 (``|held_offset_at_release_mm[0]|``), and the correlation of the place error with the length of that
-offset: near 1, the object landed off its slot because it sat off the TCP, not because the TCP missed. The episodes are those of seeds ``--seed .. --seed + --episodes - 1``
-(what the experiment runner counts; a vector env's extra episodes are left out). ``--misses`` also
+offset: near 1, the object landed off its slot because it sat off the TCP, not because the TCP
+missed. The episodes are those of seeds ``--seed .. --seed + --episodes - 1`` (what the experiment
+runner counts; a vector env's extra episodes are left out). ``--misses`` also
 lists every failed episode: its seed, the pick yaw error at the red target's first close
 (``yaw_error_deg``, TCP against the object) and each primitive's place errors, with how the object
 sat in the fingers (``held_yaw_at_lift_deg`` / ``held_yaw_at_release_deg``, its yaw minus the TCP's)
