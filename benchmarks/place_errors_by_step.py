@@ -5,8 +5,9 @@ episode's ``primitives[i]``: ``lifted``, and, once the object is released and at
 ``place_error_mm`` and ``place_yaw_error_deg`` against its nearest goal slot, docs/env.md) and prints,
 per log, the whole-task success and, per primitive, how many picks lifted and the median / 90th
 percentile of the place errors and, where the log has them, of how far the object sat turned
-when lifted (``|held_yaw_at_lift_deg|``) and off-centre across the fingers at the release
-(``|held_offset_at_release_mm[0]|``), and the correlation of the place error with the length of that
+when lifted (``|held_yaw_at_lift_deg|``), off-centre along the fingers at the close, the pick's own
+error (``|pick_offset_at_close_mm[0]|``), and at the release (``|held_offset_at_release_mm[0]|``),
+how far it slid between the two, and the correlation of the place error with the length of that
 offset: near 1, the object landed off its slot because it sat off the TCP, not because the TCP
 missed. The episodes are those of seeds ``--seed .. --seed + --episodes - 1`` (what the experiment
 runner counts; a vector env's extra episodes are left out). ``--misses`` also
@@ -25,6 +26,28 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+
+
+def _field(key: str, pick=float):
+    return lambda s: None if s.get(key) is None else pick(s[key])
+
+
+def _slid_mm(s: dict) -> float | None:
+    """How far the object slid along the fingers between the close and the release, mm."""
+    if s.get("pick_offset_at_close_mm") is None or s.get("held_offset_at_release_mm") is None:
+        return None
+    return abs(s["held_offset_at_release_mm"][0] - s["pick_offset_at_close_mm"][0])
+
+
+# (printed name, unit, value of one primitive's record or None): the per-primitive statistics.
+STATISTICS = (
+    ("place_error_mm", "mm", _field("place_error_mm")),
+    ("place_yaw_error_deg", "deg", _field("place_yaw_error_deg")),
+    ("|held_yaw_at_lift_deg|", "deg", _field("held_yaw_at_lift_deg", abs)),
+    ("|pick_offset_at_close_mm[0]|", "mm", _field("pick_offset_at_close_mm", lambda v: abs(v[0]))),
+    ("|held_offset_at_release_mm[0]|", "mm", _field("held_offset_at_release_mm", lambda v: abs(v[0]))),
+    ("slid along the fingers", "mm", _slid_mm),
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,11 +72,9 @@ def main(argv: list[str] | None = None) -> int:
             steps = [e["primitives"][i] for e in episodes if len(e.get("primitives", [])) > i]
             lifted = sum(bool(s.get("lifted")) for s in steps)
             line = f"  primitive {i}: lifted {lifted} / {len(steps)}"
-            for key, unit, pick in (("place_error_mm", "mm", None), ("place_yaw_error_deg", "deg", None),
-                                    ("held_yaw_at_lift_deg", "deg", abs), ("held_offset_at_release_mm", "mm", lambda v: abs(v[0]))):
-                vals = np.array([(pick or float)(s[key]) for s in steps if s.get(key) is not None], dtype=float)
+            for name, unit, value in STATISTICS:
+                vals = np.array([v for v in map(value, steps) if v is not None], dtype=float)
                 if len(vals):
-                    name = key if pick is None else f"|{key}{'[0]' if key.endswith('_mm') else ''}|"
                     line += f"; {name} median {np.median(vals):.1f} {unit} (p90 {np.percentile(vals, 90):.1f}, n {len(vals)})"
             pairs = np.array([(np.hypot(*s["held_offset_at_release_mm"]), s["place_error_mm"]) for s in steps
                               if s.get("held_offset_at_release_mm") is not None and s.get("place_error_mm") is not None])

@@ -193,3 +193,21 @@ def test_the_log_says_how_each_lifted_object_sat_in_the_fingers_at_the_lift_and_
     assert out.primitives[0]["held_yaw_at_release_deg"] == pytest.approx(22.0)
     # 5 mm along the base x is (5 cos 100, -5 sin 100) mm in the frame of a TCP turned 100 deg.
     np.testing.assert_allclose(out.primitives[0]["held_offset_at_release_mm"], [-0.87, -4.92], atol=0.01)
+
+
+def test_the_log_separates_a_picks_own_offset_at_the_close_from_what_the_object_slid_in_the_fingers_after():
+    from lerobot_eam.envs.task_outcome import PickPlaceOutcome, Slot
+
+    slots, out = [Slot(np.array([0.5, 0.0, 0.06]), 0.0, np.pi / 2)], PickPlaceOutcome(num_slots=1)
+
+    def step(cube, tcp_x_m, tcp_z_m, closed, gripper_open):
+        return out.update([cube], slots, [0], np.array([tcp_x_m, 0.0, tcp_z_m]), 0.0, closed, gripper_open, 0.05, 10)
+
+    step(_cube(0.300, 0.02), 0.303, 0.02, False, False)  # descending: no close, nothing recorded
+    assert "pick_offset_at_close_mm" not in out.primitives[0]
+    step(_cube(0.300, 0.02), 0.303, 0.02, True, False)  # the close, 3 mm past the centre along the TCP's x
+    np.testing.assert_allclose(out.primitives[0]["pick_offset_at_close_mm"], [-3.0, 0.0], atol=0.01)
+    step(_cube(0.306, 0.10), 0.303, 0.10, True, False)  # lifted, and slid 6 mm along the fingers on the way
+    assert step(_cube(0.508, 0.06), 0.503, 0.06, False, True)
+    held, picked = out.primitives[0]["held_offset_at_release_mm"], out.primitives[0]["pick_offset_at_close_mm"]
+    assert held[0] - picked[0] == pytest.approx(8.0, abs=0.01)  # 5 mm ahead at the release, 3 mm behind at the close

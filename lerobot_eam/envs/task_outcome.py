@@ -123,8 +123,11 @@ class PickPlaceOutcome:
             step the pick counted as lifted and at the release; ``held_offset_at_release_mm``, its
             centre from the TCP in the TCP's frame at the release (:func:`held_offset_mm`; a held
             cube moves along the TCP's x during the lift and transport, so only the release is
-            recorded). The fingers do not square an object up, so a pick's yaw error stays in the
-            hand and adds to the place's.
+            recorded); ``pick_offset_at_close_mm``, the same offset of the object nearest the TCP
+            at the primitive's (last) close, before the fingers move it: the pick's own error, so
+            the release's x minus the close's is what the object slid in the fingers. The fingers
+            do not square an object up, so a pick's yaw error stays in the hand and adds to the
+            place's.
     """
 
     num_slots: int
@@ -153,6 +156,9 @@ class PickPlaceOutcome:
         if closed and not self._closed:  # a close: a new pick
             self._z_at_close = [float(o.xyz[2]) for o in objects]
             self._lifted_now, self._armed, self._judging = False, True, None
+            # The fingers have not moved the object yet: its offset from the TCP is the pick's own error.
+            nearest = min(objects, key=lambda o: float(np.linalg.norm(o.xyz[:2] - tcp_xyz[:2])))
+            self.primitives[self.primitive]["pick_offset_at_close_mm"] = held_offset_mm(nearest, tcp_xyz, tcp_yaw_rad)
         self._closed = closed
         if closed and not self._lifted_now:
             lifted = [i for i, (o, z0) in enumerate(zip(objects, self._z_at_close, strict=True))
