@@ -577,6 +577,37 @@ def test_place_errors_of_a_pick_place_experiment_get_their_own_pooled_table(tmp_
     assert "| 4.0 (24.8) | 3 | 3.0 (10.2) | 3 |" in table  # p90 of [2, 4, 30] and of [1, 3, 12]
 
 
+def test_a_pick_place_report_shows_which_trainings_left_an_angle_map_unfitted(tmp_path):
+    from lerobot_eam.experiments.curves import read_last_metrics
+
+    log = tmp_path / "train.log"
+    log.write_text("".join(
+        f"Training:  {i}%|x| [00:01<00:01]\rINFO ot_train.py:641 step:{s} smpl:{s * 16} ep:1 epch:0.1 loss:1.0 "
+        f"pick_loss:0.5 pick_yaw_error_deg:{pick} place_loss:0.5 place_yaw_error_deg:{place}\n"
+        for i, (s, pick, place) in enumerate([(100, 20.0, 30.0), (200, 9.75, 1.5)])))
+    # The last logged interval counts; a name the log never shows is left out.
+    assert read_last_metrics(log, ("pick_yaw_error_deg", "place_yaw_error_deg", "absent")) == {
+        "pick_yaw_error_deg": 9.75, "place_yaw_error_deg": 1.5}
+    assert read_last_metrics(tmp_path / "missing.log", ("pick_yaw_error_deg",)) == {}
+
+    data = tiny_config("stack")
+    data["datasets"][0]["env"] = {"task": "stack", "rotation": "random"}
+    data["thesis"], data["replicates"] = [], 3
+    cfg = parse_config(data)
+    exp = tmp_path / "stack"
+    (exp / "runs").mkdir(parents=True)
+    for k, fit in enumerate([{"pick_yaw_error_deg": 1.2, "place_yaw_error_deg": 2.0},
+                             {"pick_yaw_error_deg": 9.75, "place_yaw_error_deg": 1.5}, None]):
+        run = _synthetic_run(k, 90.0, 80.0, 100.0)
+        if fit is not None:  # replicate 2: a record from before the field existed
+            run["model"]["final_yaw_errors_deg"] = fit
+        (exp / "runs" / f"{run['run_id']}.json").write_text(json.dumps(run))
+    write_report(cfg, exp)
+    fit_rows = [line for line in (exp / "table.md").read_text().splitlines() if line.startswith("| rect2 | unet | ")
+                and line.count("|") == 7]
+    assert fit_rows == ["| rect2 | unet | 0 | 1.2 | 2.0 | yes |", "| rect2 | unet | 1 | 9.8 | 1.5 | **no** |"]
+
+
 def test_other_papers_rates_stand_beside_their_datasets_rows_with_their_source(tmp_path):
     data = tiny_config("stack")
     data["datasets"] = [{"name": "pyr", "num_locations": 2, "env": {"task": "pyramid", "rotation": "random"}},

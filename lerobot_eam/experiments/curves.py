@@ -41,6 +41,20 @@ def read_loss_curve(log: Path, log_freq: int) -> list[list[float]]:
     return [[float((i + 1) * log_freq), float(m.group(1))] for i, m in enumerate(_LOSS_LINE.finditer(text))]
 
 
+def read_last_metrics(log: Path, names: tuple[str, ...]) -> dict[str, float]:
+    """``{name: value}`` of the last ``lerobot-train`` logged line that has them (the mean over that
+    ``--log_freq`` interval, in the policy's units); names the log never shows are left out."""
+    if not Path(log).exists():
+        return {}
+    lines = [m.group(0) for m in re.finditer(r"\bstep:\S+ smpl:\S+ [^\r\n]*", Path(log).read_text(errors="replace"))]
+    out = {}
+    for name in names:
+        found = [m for m in (re.search(rf"\b{re.escape(name)}:([-+0-9.eE]+)", line) for line in lines) if m]
+        if found:
+            out[name] = float(found[-1].group(1))
+    return out
+
+
 # tqdm's progress in the log: "| 1500/2081 [28:36<14:48, ..." (steps of this run, elapsed time).
 _PROGRESS = re.compile(r"\|\s*(\d+)/\d+ \[(\d+(?::\d+)+)<")
 # What cut_log_at_step appends; the seconds are the training time before this point, all segments.
@@ -166,4 +180,5 @@ def plot_loss_curves(curves: list[tuple[str, list[list[float]]]], title: str, pa
     return save_figure(fig, path, dpi=100)
 
 
-__all__ = ["STILL_FALLING_PCT", "curve_summary", "log_freq_of", "plot_loss_curves", "read_loss_curve", "render_loss_table"]
+__all__ = ["STILL_FALLING_PCT", "curve_summary", "log_freq_of", "plot_loss_curves", "read_last_metrics", "read_loss_curve",
+           "render_loss_table"]

@@ -15,6 +15,7 @@ import numpy as np
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.tables import cell_runs
 from lerobot_eam.lerobot_cli import HEIGHT_ERROR_KEYS, PLACE_ERROR_KEYS, YAW_ERROR_KEYS
+from lerobot_eam.policies.eam.pick_place import UNFITTED_YAW_DEG, YAW_ERROR_LOG_KEYS
 
 
 def error_samples(cfg: ExperimentConfig, runs: list[dict],
@@ -93,4 +94,27 @@ def _table(cfg: ExperimentConfig, pooled: list[dict], columns, intro: str, count
     return lines + [""]
 
 
-__all__ = ["error_samples", "pooled_errors", "render_pooled"]
+def render_yaw_fit(cfg: ExperimentConfig, runs: list[dict]) -> list[str]:
+    """Per run whose training logged them (EAM pick-and-place): the pick and place maps' yaw errors on
+    the training batches of the last logged interval, and whether both are within
+    :data:`UNFITTED_YAW_DEG` (an angle map on a plateau above it is the main cause of a low replicate)."""
+    lines = []
+    for d in cfg.datasets:
+        for m in cfg.models:
+            for r in cell_runs(runs, d.name, m.name, cfg.replicates):
+                fit = r["model"].get("final_yaw_errors_deg") or {}
+                if not fit:
+                    continue
+                cells = [f"{fit[k]:.1f}" if k in fit else "–" for k in YAW_ERROR_LOG_KEYS]
+                fitted = "yes" if all(v <= UNFITTED_YAW_DEG for v in fit.values()) else "**no**"
+                lines.append(f"| {d.display} | {m.display} | {r['replicate']} | " + " | ".join(cells) + f" | {fitted} |")
+    if not lines:
+        return []
+    return [f"Angle maps' fit at the end of training, per run that logged it: the yaw error on the training batches of the "
+            f"last `--log_freq` interval (lerobot-train's `{'` / `'.join(YAW_ERROR_LOG_KEYS)}`); above "
+            f"{UNFITTED_YAW_DEG:g} deg a map has not fitted its demonstrations, and the checkpoint warns (docs/policy.md).", "",
+            "| training data | model | replicate | pick yaw deg | place yaw deg | both within "
+            f"{UNFITTED_YAW_DEG:g} deg |", "|---|---|---|---|---|---|", *lines, ""]
+
+
+__all__ = ["error_samples", "pooled_errors", "render_pooled", "render_yaw_fit"]

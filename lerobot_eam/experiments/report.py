@@ -14,7 +14,7 @@ from lerobot_eam.experiments.archive import archive_records, restore_records
 from lerobot_eam.experiments.checkpoints import checkpoint_groups, plot_checkpoint_curves
 from lerobot_eam.experiments.config import ExperimentConfig
 from lerobot_eam.experiments.curves import curve_summary, plot_loss_curves, render_loss_table
-from lerobot_eam.experiments.errors import pooled_errors, render_pooled
+from lerobot_eam.experiments.errors import pooled_errors, render_pooled, render_yaw_fit
 from lerobot_eam.experiments.plots import plot_cost, plot_equivariance, plot_height_errors, plot_rates, plot_yaw_errors
 from lerobot_eam.experiments.store import machine_kind, read_json
 from lerobot_eam.experiments.tables import aggregate, aggregate_equivariance, load_runs, render_table
@@ -31,7 +31,7 @@ def write_report(cfg: ExperimentConfig, exp_dir: str | Path) -> dict:
     rows = aggregate(cfg, runs)
     eq_rows = aggregate_equivariance(cfg, runs)
     timing = read_json(exp_dir / "analysis" / "timing.json")
-    body = render_table(cfg, rows, eq_rows, timing, render_pooled(cfg, pooled_errors(cfg, runs)))
+    body = render_table(cfg, rows, eq_rows, timing, render_pooled(cfg, pooled_errors(cfg, runs)) + render_yaw_fit(cfg, runs))
     curves = _loss_curves(cfg, runs) if cfg.loss_curve else []
     summaries = [(label, s) for label, s in ((label, curve_summary(c)) for label, c in curves) if s is not None]
     if summaries:

@@ -19,7 +19,7 @@ from pathlib import Path
 from datasets_gen.generate import GenerationConfig, generate, read_generation_record
 from lerobot_eam.envs.configuration import HOME_IMAGE_KEY, PandaGraspConfig
 from lerobot_eam.experiments.config import ExperimentConfig
-from lerobot_eam.experiments.curves import cut_log_at_step, log_freq_of, read_loss_curve
+from lerobot_eam.experiments.curves import cut_log_at_step, log_freq_of, read_last_metrics, read_loss_curve
 from lerobot_eam.experiments.plan import ExperimentPaths, TrainPlan, Unit, eval_seed
 from lerobot_eam.experiments.specs import VELOCITY_EVAL_ENV, ModelSpec, TestSpec
 from lerobot_eam.experiments.store import digest, locked, machine_info, read_json, write_json
@@ -36,6 +36,7 @@ from lerobot_eam.lerobot_cli import (
     run_logged,
     seeded_episodes,
 )
+from lerobot_eam.policies.eam.pick_place import YAW_ERROR_LOG_KEYS
 
 logger = logging.getLogger(__name__)
 
@@ -112,6 +113,8 @@ def ensure_checkpoint(plan: TrainPlan, paths: ExperimentPaths, desc: str) -> dic
         "steps": next((int(a.split("=", 1)[1]) for a in cmd if a.startswith("--steps=")), None),
         "eval_step": plan.eval_step,
         "loss_curve": read_loss_curve(log, log_freq) if log_freq else [],
+        # EAM pick-and-place: how far the angle maps fitted (a plateau above 5 deg is its main failure).
+        "final_yaw_errors_deg": read_last_metrics(log, YAW_ERROR_LOG_KEYS),
         "reused": reused,
         "resumed_from_step": meta.get("resumed_from_step"),
         "log": str(log),

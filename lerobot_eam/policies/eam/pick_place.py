@@ -74,6 +74,8 @@ logger = logging.getLogger(__name__)
 # training batches, is above this has not fitted its angle maps: fitted trainings end at 1-2 deg, and
 # the env's place tolerance is 10 deg.
 UNFITTED_YAW_DEG = 5.0
+# What lerobot-train logs of them (forward's info): the mean yaw error of each logged interval's batches, deg.
+YAW_ERROR_LOG_KEYS = ("pick_yaw_error_deg", "place_yaw_error_deg")
 UNFITTED_WINDOW_BATCHES = 50
 
 
