@@ -657,7 +657,7 @@ def test_cells_choose_which_models_train_on_which_datasets():
     assert len(plan_units(cfg)) == 3 * cfg.replicates
     only = _only(cfg, "datasets", "rect3")  # unet trains on no kept dataset: it leaves the subset
     assert [m.name for m in only.models] == ["C8"] and only.cells == {"rect3": ["C8"]} and not only.thesis
-    assert len(plan_units(load_config(CONFIG_DIR / "pick_place.json"))) == 17 * 4  # its notes' 17 rows
+    assert len(plan_units(load_config(CONFIG_DIR / "pick_place.json"))) == 19 * 4  # its notes' 19 rows
 
 
 @pytest.mark.parametrize("cells, words", [
